@@ -16,6 +16,7 @@ endif()
 
 option(DEFOM_BUILD_TESTS "Build the unit tests" ON)
 option(DEFOM_BUILD_BENCHMARKS "Build the Google Benchmark binaries" OFF)
+option(DEFOM_BUILD_FUZZERS "Build the libFuzzer harnesses in fuzz/ (clang only; scripts/fuzz.sh)" OFF)
 
 find_package(Torch REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs calib3d)
@@ -63,6 +64,9 @@ target_link_libraries(defomlib_eval PUBLIC defomlib_data)
 
 defom_library(defomlib_train train/*.cpp)
 target_link_libraries(defomlib_train PUBLIC defomlib_eval)
+# train/distributed.cpp uses c10d's Gloo process group, shipped in libtorch_cpu; its header
+# declares it only under USE_C10D_GLOO and includes <gloo/...> (Debian's libgloo-dev).
+target_compile_definitions(defomlib_train PRIVATE USE_C10D_GLOO USE_DISTRIBUTED)
 
 add_library(defom INTERFACE)
 target_link_libraries(defom INTERFACE defomlib_train)
@@ -84,4 +88,8 @@ endif()
 if(DEFOM_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
+endif()
+
+if(DEFOM_BUILD_FUZZERS)
+  add_subdirectory(fuzz)
 endif()

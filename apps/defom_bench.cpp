@@ -27,6 +27,8 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
   app.add_flag("!--nchw", opts.channels_last,
                "keep NCHW memory (default: channels-last convolutions)");
+  app.add_option("--ops", opts.top_ops,
+                 "after timing, profile one more forward and print the N slowest operators");
   app.add_flag("!--no-peak", opts.measure_peak, "skip the reference convolution measurement");
   CLI11_PARSE(app, argc, argv);
   try {

@@ -1,19 +1,26 @@
 #!/usr/bin/env bash
 # Installs every Debian package defom needs. Idempotent; runs as root (no sudo) or via sudo.
-# Usage: scripts/setup.sh [--dev]   (--dev adds python3-torch for scripts/make_*_fixtures.py)
+# Usage: scripts/setup.sh [--dev] [--fuzz]
+#   --dev   adds python3-torch for scripts/make_*_fixtures.py
+#   --fuzz  adds clang and its libFuzzer/sanitizer runtime for scripts/fuzz.sh
 set -euo pipefail
 
 PACKAGES=(
   build-essential cmake ninja-build ccache pkg-config git
-  libtorch-dev libopenblas0-openmp
+  libtorch-dev libopenblas0-openmp libgloo-dev
   libopencv-dev opencv-doc
   libyaml-cpp-dev libcli11-dev nlohmann-json3-dev libspdlog-dev
   libgtest-dev libgmock-dev libbenchmark-dev
 )
-# Only the scripts that regenerate committed test fixtures need Python with torch.
-if [ "${1:-}" = "--dev" ]; then
-  PACKAGES+=(python3-torch python3-numpy)
-fi
+for arg in "$@"; do
+  case "$arg" in
+    # Only the scripts that regenerate committed test fixtures need Python with torch.
+    --dev) PACKAGES+=(python3-torch python3-numpy) ;;
+    # Only the fuzz harnesses (fuzz/, scripts/fuzz.sh) need clang; CI builds with gcc.
+    --fuzz) PACKAGES+=(clang libclang-rt-14-dev) ;;
+    *) echo "setup.sh: unknown option '$arg' (use --dev and/or --fuzz)" >&2; exit 2 ;;
+  esac
+done
 
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then

@@ -34,3 +34,8 @@ defom_test(test_data defomlib_data data/*.cpp)
 defom_test(test_eval defomlib_eval eval/*.cpp)
 defom_test(test_train defomlib_train train/*.cpp)
 defom_test(test_apps defom apps/*.cpp)
+
+# train/test_kill_during_checkpoint.cpp runs the real defom_train binary.
+if(TARGET test_train)
+  add_dependencies(test_train defom_train)
+endif()

@@ -34,17 +34,11 @@ std::string dataset_of(const SampleFiles& f) { return f.dataset.empty() ? "datas
   throw io::FormatError(path + ": " + what);
 }
 
+// Through io::imread_safe: cv::imread's format sniffing reached decoders that abort the process
+// on malformed input, and tiny headers claimed gigabytes (both found by fuzz/).
 cv::Mat imread_or_throw(const std::string& path, int flags) {
   if (!io::file_exists(path)) bad_file(path, "no such file");
-  cv::Mat m;
-  try {
-    m = cv::imread(path, flags);
-  } catch (const cv::Exception& e) {
-    bad_file(path, std::string("cannot decode image: ") + e.what());
-  }
-  if (m.empty())
-    bad_file(path, "cannot decode image (unknown format, or corrupt or truncated data)");
-  return m;
+  return io::imread_safe(path, flags);
 }
 
 // 1 where `keep(value)`, else 0.

@@ -80,6 +80,21 @@ LoaderOptions LoaderOptions::evaluation(int num_workers) {
   return o;
 }
 
+std::vector<size_t> shard_order(const std::vector<size_t>& order, int rank, int num_replicas) {
+  if (num_replicas < 1 || rank < 0 || rank >= num_replicas)
+    throw std::invalid_argument("shard_order: rank " + std::to_string(rank) + " of " +
+                                std::to_string(num_replicas) + " replicas");
+  if (order.empty()) throw std::invalid_argument("shard_order: empty order");
+  const size_t w = static_cast<size_t>(num_replicas);
+  const size_t per_rank = (order.size() + w - 1) / w;  // DistributedSampler.num_samples
+  std::vector<size_t> shard;
+  shard.reserve(per_rank);
+  // torch pads with the head of the order (repeated as often as needed).
+  for (size_t k = 0; k < per_rank; ++k)
+    shard.push_back(order[(k * w + static_cast<size_t>(rank)) % order.size()]);
+  return shard;
+}
+
 // ---- collation -------------------------------------------------------------------------------
 
 Batch collate(const std::vector<StereoSample>& samples) {
@@ -154,15 +169,19 @@ Loader::Loader(std::shared_ptr<const StereoDataset> dataset, LoaderOptions optio
   if (opt_.start_epoch < 0 || opt_.start_batch < 0)
     throw std::invalid_argument("Loader: start position must not be negative");
   if (opt_.max_attempts < 1) throw std::invalid_argument("Loader: max_attempts must be >= 1");
+  if (opt_.num_replicas < 1 || opt_.rank < 0 || opt_.rank >= opt_.num_replicas)
+    throw std::invalid_argument("Loader: rank must be in [0, num_replicas)");
   if (opt_.augment) opt_.aug.validate();
   if (!opt_.warn) opt_.warn = [](const std::string& m) { std::cerr << "warning: " << m << "\n"; };
 
-  const int64_t n = static_cast<int64_t>(dataset_->size());
+  const int64_t w = opt_.num_replicas;
+  const int64_t n_all = static_cast<int64_t>(dataset_->size());
+  const int64_t n = w > 1 ? (n_all + w - 1) / w : n_all;  // this rank's shard
   const int64_t bs = opt_.batch_size;
   batches_per_epoch_ = opt_.drop_last ? n / bs : (n + bs - 1) / bs;
   if (batches_per_epoch_ == 0)
-    throw DatasetError(dataset_->name() + ": " + std::to_string(n) + " samples make no batch of " +
-                       std::to_string(bs) +
+    throw DatasetError(dataset_->name() + ": " + std::to_string(n) + " samples" +
+                       (w > 1 ? " per rank" : "") + " make no batch of " + std::to_string(bs) +
                        (opt_.drop_last ? " (the incomplete batch is dropped)" : ""));
   first_ = opt_.start_epoch * batches_per_epoch_ + opt_.start_batch;
   end_ = opt_.num_epochs < 0 ? std::numeric_limits<int64_t>::max()
@@ -206,13 +225,16 @@ int64_t Loader::skipped() const { return skipped_.load(); }
 
 std::vector<size_t> Loader::epoch_order(int64_t epoch) const {
   const size_t n = dataset_->size();
+  std::vector<size_t> order;
   if (!opt_.shuffle) {
-    std::vector<size_t> order(n);
+    order.resize(n);
     for (size_t i = 0; i < n; ++i) order[i] = i;
-    return order;
+  } else {
+    Rng rng = make_rng(opt_.seed, epoch, kOrderIndex);
+    order = random_permutation(n, rng);
   }
-  Rng rng = make_rng(opt_.seed, epoch, kOrderIndex);
-  return random_permutation(n, rng);
+  if (opt_.num_replicas > 1) return shard_order(order, opt_.rank, opt_.num_replicas);
+  return order;
 }
 
 std::shared_ptr<const std::vector<size_t>> Loader::order_for(int64_t epoch) {
@@ -277,8 +299,12 @@ Loader::Result Loader::build(int64_t global_batch) {
       bool replaced = false;
       for (int attempt = 1; attempt <= opt_.max_attempts && !replaced; ++attempt) {
         if (stopping_) return result;
-        Rng pick = make_rng(opt_.seed ^ kSubstituteIndex, epoch, pos, attempt);
-        const size_t sub = static_cast<size_t>(randint(pick, 0, static_cast<int64_t>(n)));
+        // Sharded: the position in the padded epoch order, the same pick a single process makes.
+        const size_t global_pos =
+            pos * static_cast<size_t>(opt_.num_replicas) + static_cast<size_t>(opt_.rank);
+        Rng pick = make_rng(opt_.seed ^ kSubstituteIndex, epoch, global_pos, attempt);
+        const size_t sub = static_cast<size_t>(
+            randint(pick, 0, static_cast<int64_t>(opt_.num_replicas > 1 ? dataset_->size() : n)));
         try {
           samples.push_back(load_one(sub, epoch, static_cast<uint64_t>(attempt), nullptr));
           indices.push_back(sub);

@@ -14,6 +14,13 @@
 // calling thread inside next(). The destructor stops and joins the workers without waiting for
 // the remaining batches (a batch being built is abandoned between samples).
 //
+// Sharding (distributed training): with num_replicas W > 1 the loader serves rank `rank`'s
+// shard of each epoch's order as torch's DistributedSampler (drop_last=False) does: the order
+// is padded to a multiple of W by repeating its head, and rank r takes positions r, r+W, ...;
+// batches of batch_size (the per-rank batch) are then cut from the shard. Batch k of the W
+// ranks together holds positions [k*W*batch_size, (k+1)*W*batch_size) of the padded order: the
+// samples of batch k of a single-process loader with batch W*batch_size.
+//
 // Errors: a sample that fails to load or augment either stops the run (OnError::Stop: next()
 // throws DatasetError for that batch, naming the sample's index and left file; later calls go
 // on with the following batches) or is skipped (OnError::Skip: a warning names it, skipped()
@@ -77,6 +84,8 @@ struct LoaderOptions {
   int64_t num_epochs = -1;  // next() returns nullopt after epoch num_epochs-1; -1 = endless
   OnError on_error = OnError::Stop;
   int max_attempts = 8;  // Skip mode: substitutes tried for one failing sample
+  int num_replicas = 1;  // distributed sharding (see above): number of ranks
+  int rank = 0;          // and this loader's rank, 0 <= rank < num_replicas
   // Warnings (skipped samples); default prints to std::cerr. Called from worker threads, one
   // at a time.
   std::function<void(const std::string&)> warn;
@@ -109,7 +118,8 @@ class Loader {
   // Samples skipped so far (Skip mode).
   int64_t skipped() const;
   const LoaderOptions& options() const { return opt_; }
-  // Dataset indices of epoch `epoch` in visiting order (all samples, including a dropped tail).
+  // Dataset indices of epoch `epoch` in visiting order (all samples of this rank's shard,
+  // including a dropped tail; every sample when num_replicas is 1).
   std::vector<size_t> epoch_order(int64_t epoch) const;
 
  private:
@@ -143,6 +153,11 @@ class Loader {
   std::mutex warn_mu_;
   std::vector<std::thread> workers_;
 };
+
+// Rank `rank`'s shard of `order` among `num_replicas` ranks (DistributedSampler, drop_last
+// False): pad to a multiple of num_replicas by repeating the head, take every num_replicas-th
+// position starting at rank. Throws std::invalid_argument for an empty order or a bad rank.
+std::vector<size_t> shard_order(const std::vector<size_t>& order, int rank, int num_replicas);
 
 // Copies equally sized samples into a batch (images HWC -> CHW). Throws DatasetError naming the
 // files when sizes differ or some samples have ground truth and others not.

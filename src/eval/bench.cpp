@@ -4,8 +4,10 @@
 #include <sys/resource.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <iomanip>
+#include <map>
 
 #include "models/defom_stereo.h"
 #include "models/fill.h"
@@ -16,7 +18,11 @@ namespace {
 
 thread_local double g_flops = 0;
 
-int64_t dim_of(const c10::IValue& v, size_t i) { return v.toIntVector().at(i); }
+// Stride/padding/dilation arguments may be given as one value for both dimensions.
+int64_t dim_of(const c10::IValue& v, size_t i) {
+  const auto xs = v.toIntVector();
+  return xs.size() == 1 ? xs[0] : xs.at(i);
+}
 
 void count_op(const at::RecordFunction& fn) {
   const std::string name = fn.name();
@@ -52,6 +58,64 @@ void count_op(const at::RecordFunction& fn) {
 
 double now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+// Per-operator profile: time of the outermost ATen call only (nested calls are inside it),
+// keyed by operator and its first two input shapes so that each convolution stands apart.
+struct OpStat {
+  double seconds = 0;
+  int64_t calls = 0;
+};
+thread_local int g_depth = 0;
+thread_local std::map<std::string, OpStat>* g_ops = nullptr;
+
+struct OpContext : at::ObserverContext {
+  double start = 0;
+  std::string key;
+};
+
+std::string shape_key(const at::RecordFunction& fn) {
+  std::string key = fn.name();
+  const auto inputs = fn.inputs();
+  for (size_t i = 0, n = 0; i < inputs.size() && n < 2; ++i) {
+    if (!inputs[i].isTensor() || !inputs[i].toTensor().defined()) continue;
+    const auto& t = inputs[i].toTensor();
+    key += n++ ? " " : "  ";
+    key += c10::str(t.sizes());
+    if (t.dim() == 4 && t.is_contiguous(at::MemoryFormat::ChannelsLast) && !t.is_contiguous())
+      key += "cl";
+    if (t.scalar_type() != at::kFloat) key += std::string(":") + c10::toString(t.scalar_type());
+  }
+  return key;
+}
+
+std::map<std::string, OpStat> profile_ops(const std::function<void()>& fn) {
+  std::map<std::string, OpStat> ops;
+  g_ops = &ops;
+  g_depth = 0;
+  auto handle = at::addThreadLocalCallback(
+      at::RecordFunctionCallback(
+          [](const at::RecordFunction& f) -> std::unique_ptr<at::ObserverContext> {
+            if (g_depth++ > 0) return nullptr;
+            auto ctx = std::make_unique<OpContext>();
+            ctx->key = shape_key(f);
+            ctx->start = now();
+            return ctx;
+          },
+          [](const at::RecordFunction&, at::ObserverContext* c) {
+            --g_depth;
+            if (!c) return;
+            auto* ctx = static_cast<OpContext*>(c);
+            auto& s = (*g_ops)[ctx->key];
+            s.seconds += now() - ctx->start;
+            ++s.calls;
+          })
+          .needsInputs(true)
+          .scopes({at::RecordScope::FUNCTION}));
+  fn();
+  at::removeCallback(handle);
+  g_ops = nullptr;
+  return ops;
 }
 
 }  // namespace
@@ -103,7 +167,7 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
   log << "model: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
       << model->count_parameters(true) / 1e6 << "M trainable parameters; " << opts.iters
       << " iterations (" << opts.scale_iters << " scale updates); " << torch::get_num_threads()
-      << " threads\n";
+      << " threads; " << cfg.precision << "\n";
   std::vector<BenchResult> results;
   for (auto [h, w] : opts.sizes) {
     torch::InferenceMode guard;
@@ -123,6 +187,20 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
     for (int i = 0; i < opts.repeats; ++i) run();
     r.seconds = (now() - t0) / opts.repeats;
     model->profile = nullptr;
+    if (opts.top_ops > 0) {
+      auto ops = profile_ops(run);
+      std::vector<std::pair<std::string, OpStat>> sorted(ops.begin(), ops.end());
+      std::sort(sorted.begin(), sorted.end(),
+                [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
+      double total = 0;
+      for (const auto& [k, s] : sorted) total += s.seconds;
+      log << "top operators (outermost ATen calls, one profiled forward, " << std::setprecision(3)
+          << total << " s in ATen):\n";
+      for (size_t i = 0; i < sorted.size() && static_cast<int>(i) < opts.top_ops; ++i) {
+        log << "  " << std::setw(8) << std::setprecision(3) << sorted[i].second.seconds << " s "
+            << std::setw(6) << sorted[i].second.calls << "x  " << sorted[i].first << "\n";
+      }
+    }
     for (const char* s : {"dav2", "encoders", "corr_volume", "lookups", "scale_updates",
                           "delta_updates", "upsampling"}) {
       r.stages.emplace_back(s, times.seconds[s] / opts.repeats);

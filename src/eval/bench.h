@@ -20,6 +20,7 @@ struct BenchOptions {
   int batch = 1;
   bool measure_peak = true;
   bool channels_last = true;  // time a large 3x3 convolution for reference
+  int top_ops = 0;            // > 0: print the top operators by time (outermost ATen calls)
 };
 
 struct BenchResult {

@@ -5,6 +5,7 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -256,10 +257,14 @@ class ZipIndex {
     const uint64_t tail_len = std::min<uint64_t>(file_size_, kEocd + 0xffff);
     const std::string tail = read_at(file_size_ - tail_len, tail_len, "end record");
     const auto* t = reinterpret_cast<const unsigned char*>(tail.data());
+    // The end record and the zip64 records are chosen exactly as miniz (PyTorchStreamReader's
+    // zip reader) chooses them, so that what is checked here is what it reads: the last
+    // signature with 22 bytes after it, and the zip64 end record whenever a zip64 locator sits
+    // right before the end record (whether or not any field is saturated). Before, a valid
+    // 32-bit directory could hide the zip64 one miniz used (found by fuzz/fuzz_checkpoint_zip).
     int64_t found = -1;
     for (int64_t i = static_cast<int64_t>(tail_len - kEocd); i >= 0; --i) {
-      if (t[i] == 'P' && t[i + 1] == 'K' && t[i + 2] == 5 && t[i + 3] == 6 &&
-          static_cast<uint64_t>(i) + kEocd + le(t + i + 20, 2) <= tail_len) {
+      if (t[i] == 'P' && t[i + 1] == 'K' && t[i + 2] == 5 && t[i + 3] == 6) {
         found = i;
         break;
       }
@@ -271,23 +276,33 @@ class ZipIndex {
     }
     const unsigned char* e = t + found;
     const uint64_t eocd_pos = file_size_ - tail_len + static_cast<uint64_t>(found);
+    if (static_cast<uint64_t>(found) + kEocd + le(e + 20, 2) > tail_len)
+      fail(path_, "corrupt zip archive (the end record's comment runs past the end of the file)");
     if (le(e + 4, 2) != 0 || le(e + 6, 2) != 0)
       fail(path_, "multi-disk zip archives are not supported");
     uint64_t entries = le(e + 10, 2);
     uint64_t cd_size = le(e + 12, 4);
     uint64_t cd_off = le(e + 16, 4);
-    if (entries == 0xffff || cd_size == 0xffffffff || cd_off == 0xffffffff) {
-      // Zip64: the locator sits just before the end record.
-      if (eocd_pos < 20) fail(path_, "corrupt zip64 archive (no zip64 locator)");
+    bool zip64 = false;
+    if (eocd_pos >= 20 + 56) {
       const std::string loc = read_at(eocd_pos - 20, 20, "zip64 locator");
       const auto* l = reinterpret_cast<const unsigned char*>(loc.data());
-      if (le(l, 4) != 0x07064b50) fail(path_, "corrupt zip64 archive (bad zip64 locator)");
-      const std::string rec = read_at(le(l + 8, 8), 56, "zip64 end record");
-      const auto* r = reinterpret_cast<const unsigned char*>(rec.data());
-      if (le(r, 4) != 0x06064b50) fail(path_, "corrupt zip64 archive (bad zip64 end record)");
-      entries = le(r + 32, 8);
-      cd_size = le(r + 40, 8);
-      cd_off = le(r + 48, 8);
+      if (le(l, 4) == 0x07064b50) {
+        const uint64_t rec_off = le(l + 8, 8);
+        const std::string rec = read_at(rec_off, 56, "zip64 end record");
+        const auto* r = reinterpret_cast<const unsigned char*>(rec.data());
+        if (le(r, 4) == 0x06064b50) {
+          zip64 = true;
+          if (le(l + 16, 4) != 1 || le(r + 16, 4) != 0 || le(r + 20, 4) != 0)
+            fail(path_, "multi-disk zip archives are not supported");
+          entries = le(r + 32, 8);
+          cd_size = le(r + 40, 8);
+          cd_off = le(r + 48, 8);
+        }
+      }
+    }
+    if (!zip64 && (entries == 0xffff || cd_size == 0xffffffff || cd_off == 0xffffffff)) {
+      fail(path_, "corrupt zip64 archive (no valid zip64 end record for the saturated fields)");
     }
     if (cd_off > eocd_pos || cd_size > eocd_pos - cd_off) {
       fail(path_, "corrupt zip archive (central directory lies outside the file; truncated?)");
@@ -329,6 +344,7 @@ class ZipIndex {
           take(&uncomp);
           take(&comp);
           take(&local);
+          break;  // miniz uses the first one
         }
         xp += 4 + len;
       }
@@ -336,12 +352,25 @@ class ZipIndex {
 
       if (name.empty()) fail(path_, "corrupt zip archive (record with an empty name)");
       if (flags & 1) fail(path_, "zip record " + quote(name) + " is encrypted");
+      // torch.save sets only "sizes in a data descriptor" (bit 3) and "UTF-8 names" (bit 11);
+      // miniz refuses patch data and the like only when the record is read.
+      if (flags & ~uint64_t{0x0808}) {
+        fail(path_, "zip record " + quote(name) + " uses unsupported zip features (flags 0x" +
+                        c10::str(std::hex, flags) + ")");
+      }
       if (method != 0) {
         fail(path_, "zip record " + quote(name) + " is compressed (method " +
                         std::to_string(method) +
                         "); torch.save never compresses, re-save the file with torch.save");
       }
       if (comp != uncomp) fail(path_, "corrupt zip record " + quote(name) + " (size mismatch)");
+      // miniz treats an entry whose name ends in '/' or whose DOS attributes say "directory" as
+      // a directory and "extracts" it without writing the buffer: the record would come back as
+      // uninitialised heap memory (found by fuzz/fuzz_checkpoint_zip).
+      if ((name.back() == '/' || (le(h + 38, 4) & 0x10) != 0) && uncomp != 0) {
+        fail(path_, "zip record " + quote(name) + " is marked as a directory but holds " +
+                        std::to_string(uncomp) + " bytes");
+      }
       const std::string lh = read_at(local, 30, "local header");
       const auto* lp = reinterpret_cast<const unsigned char*>(lh.data());
       if (le(lp, 4) != 0x04034b50)
@@ -359,9 +388,12 @@ class ZipIndex {
         }
         archive_ = name.substr(0, slash);
       }
-      if (seen.count(name))
+      // miniz looks names up ignoring case: two names differing only in case are duplicates.
+      std::string folded = name;
+      for (char& ch : folded) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+      if (seen.count(folded))
         fail(path_, "corrupt zip archive (duplicate record " + quote(name) + ")");
-      seen[name] = true;
+      seen[folded] = true;
       const std::string prefix = archive_ + "/";
       if (name.compare(0, prefix.size(), prefix) == 0) {
         records_[name.substr(prefix.size())] = ZipRecord{data_off, uncomp};
@@ -429,6 +461,7 @@ class Archive {
            "PyTorch file, convert it in Python with `torch.save(torch.load(f), f2)`");
     }
     index_ = std::make_unique<ZipIndex>(path, in, file_size_);
+    check_version_record(in);
     clone_budget_ = kCloneFactor * file_size_ + kCloneSlack;
     try {
       reader_ = std::make_unique<caffe2::serialize::PyTorchStreamReader>(path);
@@ -545,6 +578,44 @@ class Archive {
     std::shared_ptr<at::DataPtr> data;
     bool lent = false;
   };
+
+  // Checks what PyTorchStreamReader's constructor checks after it has opened the zip: when
+  // that constructor throws, its destructor never runs and LibTorch 1.13 leaks the zip state
+  // (found by fuzz/fuzz_checkpoint_zip). The message is clearer here, too.
+  void check_version_record(std::ifstream& in) {
+    if (index_->archive().empty()) fail(path_, "not a torch.save archive (the zip is empty)");
+    const char* name = ".data/version";  // preferred by PyTorchStreamReader when present
+    const ZipRecord* v = index_->find(name);
+    if (v == nullptr) v = index_->find(name = "version");
+    if (v == nullptr) {
+      fail(path_, "not a torch.save archive: no record " + quote(index_->archive() + "/version"));
+    }
+    if (v->size > 32) fail(path_, "bad record " + quote(name) + " (not a version number)");
+    std::string text(static_cast<size_t>(v->size), '\0');
+    in.clear();
+    in.seekg(static_cast<std::streamoff>(v->data_offset));
+    in.read(text.data(), static_cast<std::streamsize>(text.size()));
+    if (!in) fail(path_, std::string("read error while reading the record '") + name + "'");
+    const size_t first = text.find_first_not_of(" \t\r\n");
+    const size_t last = text.find_last_not_of(" \t\r\n");
+    const std::string digits =
+        first == std::string::npos ? "" : text.substr(first, last - first + 1);
+    uint64_t version = 0;
+    bool ok = !digits.empty() && digits.size() <= 6;
+    for (char c : digits) {
+      ok = ok && c >= '0' && c <= '9';
+      version = version * 10 + static_cast<uint64_t>(c - '0');
+    }
+    if (!ok)
+      fail(path_, "bad record " + quote(name) + ": " + quote(text) + " is not a version number");
+    if (version < caffe2::serialize::kMinSupportedFileFormatVersion ||
+        version > caffe2::serialize::kMaxSupportedFileFormatVersion) {
+      fail(path_, "unsupported torch.save format version " + std::to_string(version) +
+                      " (this LibTorch reads versions " +
+                      std::to_string(caffe2::serialize::kMinSupportedFileFormatVersion) + " to " +
+                      std::to_string(caffe2::serialize::kMaxSupportedFileFormatVersion) + ")");
+    }
+  }
 
   std::shared_ptr<at::DataPtr> read_record(const std::string& rel) {
     const ZipRecord* r = index_->find(rel);

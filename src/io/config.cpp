@@ -93,6 +93,7 @@ const std::vector<Field>& fields() {
       DEFOM_FIELD(train, save_latest_ckpt_freq),
       DEFOM_FIELD(train, save_ckpt_freq),
       DEFOM_FIELD(train, log_freq),
+      DEFOM_FIELD(train, dist_timeout_s),
       DEFOM_FIELD(eval, valid_iters),
       DEFOM_FIELD(eval, scale_iters),
       DEFOM_FIELD(eval, datasets),
@@ -118,31 +119,45 @@ const Field* find_field(const std::string& section, const std::string& name) {
 // ---------------------------------------------------------------------------------------------
 // Suggestions
 
-size_t levenshtein(const std::string& a, const std::string& b) {
+// Edit distance of a and b, or `bound` as soon as it is known to be at least `bound` (a row's
+// minimum never decreases further down), so that nearest() need not finish hopeless candidates.
+size_t levenshtein(const std::string& a, const std::string& b,
+                   size_t bound = std::numeric_limits<size_t>::max()) {
   std::vector<size_t> prev(b.size() + 1), cur(b.size() + 1);
   for (size_t j = 0; j <= b.size(); ++j) prev[j] = j;
   for (size_t i = 1; i <= a.size(); ++i) {
     cur[0] = i;
+    size_t row_min = cur[0];
     for (size_t j = 1; j <= b.size(); ++j) {
       const size_t subst = prev[j - 1] + (a[i - 1] == b[j - 1] ? 0 : 1);
       cur[j] = std::min({prev[j] + 1, cur[j - 1] + 1, subst});
+      row_min = std::min(row_min, cur[j]);
     }
+    if (row_min >= bound) return bound;
     std::swap(prev, cur);
   }
   return prev[b.size()];
 }
 
+// The first candidate at the smallest edit distance. Candidates that cannot beat the best so far
+// (the length difference bounds the distance from below) are skipped: the suggestion cost was
+// most of fuzz/fuzz_config's time on inputs full of unknown keys.
 std::string nearest(const std::string& word, const std::vector<std::string>& candidates) {
   std::string best;
   size_t best_d = std::numeric_limits<size_t>::max();
   for (const std::string& c : candidates) {
-    const size_t d = levenshtein(word, c);
+    const size_t gap = word.size() > c.size() ? word.size() - c.size() : c.size() - word.size();
+    if (gap >= best_d) continue;
+    const size_t d = levenshtein(word, c, best_d);
     if (d < best_d) best_d = d, best = c;
   }
   return best;
 }
 
 std::string did_you_mean(const std::string& word, const std::vector<std::string>& candidates) {
+  // No key or name is anywhere near this long; the edit distances would cost O(length) each
+  // (a hostile multi-megabyte --set key took seconds; found by fuzz/fuzz_config).
+  if (word.size() > 128) return std::string();
   const std::string best = nearest(word, candidates);
   return best.empty() ? std::string() : " (did you mean '" + best + "'?)";
 }
@@ -821,6 +836,7 @@ std::vector<Problem> check(const Config& cfg) {
   c.at_least("train.save_latest_ckpt_freq", t.save_latest_ckpt_freq, 1);
   c.at_least("train.save_ckpt_freq", t.save_ckpt_freq, 1);
   c.at_least("train.log_freq", t.log_freq, 1);
+  c.at_least("train.dist_timeout_s", t.dist_timeout_s, 1);
 
   // eval
   c.at_least("eval.valid_iters", e.valid_iters, 1);
@@ -958,8 +974,16 @@ std::string to_yaml(const Config& cfg) {
         out += std::string("  ") + f.name + ": {}\n";
       } else {
         out += std::string("  ") + f.name + ":\n";
-        for (const auto& [k, v] : m)
-          out += "    " + format_string(k) + ": " + format_string(v) + "\n";
+        for (const auto& [k, v] : m) {
+          // YAML limits implicit keys to 1024 characters; longer ones need the explicit form
+          // (found by fuzz/fuzz_config: the printed config did not load back).
+          const std::string key = format_string(k);
+          if (key.size() > 1000) {
+            out += "    ? " + key + "\n    : " + format_string(v) + "\n";
+          } else {
+            out += "    " + key + ": " + format_string(v) + "\n";
+          }
+        }
       }
       continue;
     }

@@ -70,6 +70,10 @@ struct TrainConfig {
   int save_latest_ckpt_freq = 1000;
   int save_ckpt_freq = 10000;
   int log_freq = 100;
+  // Distributed runs (several defom_train processes, see train/distributed.h): seconds a rank
+  // waits for the others to connect or to join a collective before the run stops with an error
+  // (PyTorch's default process-group timeout). A dead peer is detected at once regardless.
+  int dist_timeout_s = 1800;
 
   // train_folds resolved per dataset: a single entry applies to every dataset in train_datasets,
   // otherwise the lists pair up one to one (validate() checks the lengths).

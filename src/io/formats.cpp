@@ -264,8 +264,11 @@ void swap_bytes_4(unsigned char* p, std::size_t count) {
 
 // ---- images ----------------------------------------------------------------------------------
 
-// Rejects PNGs whose IHDR promises an absurd size before OpenCV allocates anything.
-void check_png_dimensions(const std::string& head, const std::string& path) {
+// Rejects PNGs whose IHDR promises an absurd size before OpenCV allocates anything: beyond the
+// limits, or more pixel rows than `file_size` bytes can hold (deflate cannot compress better than
+// 1032:1), which would otherwise let a 70-byte file make OpenCV allocate up to 1 GB.
+void check_png_dimensions(const std::string& head, const std::string& path,
+                          std::uintmax_t file_size) {
   static const char kSig[8] = {'\x89', 'P', 'N', 'G', '\r', '\n', '\x1a', '\n'};
   if (head.size() < 26 || std::memcmp(head.data(), kSig, 8) != 0) return;
   if (head.compare(12, 4, "IHDR") != 0) return;  // let the decoder report it
@@ -283,12 +286,37 @@ void check_png_dimensions(const std::string& head, const std::string& path) {
                    " is invalid or exceeds the limits (" + std::to_string(kMaxDim) + " per side, " +
                    std::to_string(kMaxElements) + " values)");
   }
+  const long long bit_depth = static_cast<unsigned char>(head[24]);
+  const long long samples = color_type == 2 ? 3 : color_type == 4 ? 2 : color_type == 6 ? 4 : 1;
+  const long long min_data = h * ((w * samples * bit_depth + 7) / 8 + 1);  // rows + filter bytes
+  if (min_data > 1100LL * static_cast<long long>(file_size) + 65536) {
+    fail(path, "PNG size " + std::to_string(w) + "x" + std::to_string(h) + " needs " +
+                   std::to_string(min_data) + " bytes of pixel data, more than a file of " +
+                   std::to_string(file_size) + " bytes can hold (truncated or corrupt)");
+  }
+}
+
+// The formats the data sets use (PNG, JPEG; OpenEXR for 3D Ken Burns). cv::imread picks its
+// decoder by sniffing the content and would also try others (DICOM through GDCM, JPEG 2000,
+// PNM, ...): GDCM aborts the whole process on malformed input instead of failing (found by
+// fuzz/fuzz_png_disparity on a PNG with a damaged signature and "DICM" at offset 128), and a
+// 68-byte PBM header made OpenCV allocate and clear about 1 GB (a 14 s input for the fuzzer).
+bool has_known_image_magic(const std::string& head) {
+  auto starts = [&](const char* magic, std::size_t n) {
+    return head.size() >= n && std::memcmp(head.data(), magic, n) == 0;
+  };
+  return starts("\x89PNG\r\n\x1a\n", 8) || starts("\xff\xd8\xff", 3) || starts("v/1\x01", 4);
 }
 
 cv::Mat imread_checked(const std::string& path, int flags) {
   const std::uintmax_t size = require_regular_file(path);
   if (size == 0) fail(path, "empty file");
-  check_png_dimensions(read_prefix(path, 32), path);
+  const std::string head = read_prefix(path, 32);
+  if (!has_known_image_magic(head)) {
+    fail(path, "cannot decode image: unknown or unsupported format (starts with '" +
+                   printable(head, 8) + "'; expected PNG, JPEG or OpenEXR)");
+  }
+  check_png_dimensions(head, path, size);
   cv::Mat m;
   try {
     m = cv::imread(path, flags);
@@ -417,6 +445,8 @@ std::string encode_pfm(const cv::Mat& m, bool little_endian, const std::string& 
 void write_pfm(const std::string& path, const cv::Mat& m, bool little_endian) {
   atomic_write_bytes(path, encode_pfm(m, little_endian, path));
 }
+
+cv::Mat imread_safe(const std::string& path, int flags) { return imread_checked(path, flags); }
 
 // ---- PNG disparity ---------------------------------------------------------------------------
 

@@ -87,6 +87,13 @@ cv::Mat read_disparity_png8(const std::string& path, cv::Mat* valid = nullptr);
 
 // ---- images --------------------------------------------------------------------------------
 
+// cv::imread(path, flags) behind the checks every reader here applies: a regular, non-empty file
+// starting with a PNG, JPEG or OpenEXR signature (OpenCV would otherwise also sniff for formats
+// such as DICOM whose decoders abort the process on malformed input), and
+// PNG header sizes within the limits and the file size. Never returns an empty Mat: FormatError
+// naming the file instead (cv::Exception is converted). For readers elsewhere that need imread.
+cv::Mat imread_safe(const std::string& path, int flags);
+
 // CV_32FC3 in RGB order with values 0..255: 8-bit sources as is, 16-bit sources divided by 257
 // (65535 -> 255, not rounded). Gray is replicated to 3 channels, alpha dropped. Files are
 // decoded without applying EXIF orientation (as PIL's Image.open does in the reference).

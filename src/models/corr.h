@@ -17,9 +17,9 @@ class CorrBlock1D {
   CorrBlock1D(const torch::Tensor& fmap1, const torch::Tensor& fmap2, int num_levels, int radius,
               std::vector<double> scale_list, int scale_radius);
 
-  // disp: (B, 1, H, W). Returns (B, num_levels*(2r+1), H, W).
+  // disp: (B, 1, H, W). Returns (B, num_levels*(2r+1), H, W), channels-last.
   torch::Tensor pyramid_lookup(const torch::Tensor& disp) const;
-  // Returns (B, len(scale_list)*(2R+1), H, W).
+  // Returns (B, len(scale_list)*(2R+1), H, W), channels-last.
   torch::Tensor scale_lookup(const torch::Tensor& disp) const;
 
   // Level l of the volume as (B, H, W1, W2 / 2^l).
@@ -28,15 +28,14 @@ class CorrBlock1D {
   static torch::Tensor correlation(const torch::Tensor& fmap1, const torch::Tensor& fmap2);
 
  private:
-  // Linear interpolation along each row of `level` at x = coords + offsets (zero outside),
-  // exactly as the reference's grid_sample(align_corners=True) on a (BHW, 1, 1, W2) volume.
-  torch::Tensor sample(const torch::Tensor& level, const torch::Tensor& x) const;
+  // Lookup windows (B*H*W1, K_i) side by side as a (B, sum K_i, H, W1) channels-last tensor.
+  torch::Tensor gather(const std::vector<torch::Tensor>& windows) const;
 
   int num_levels_, radius_, scale_radius_;
   std::vector<double> scale_list_;
   int64_t batch_, h_, w1_;
-  std::vector<torch::Tensor> pyramid_;  // (B*H*W1, 1, 1, W2/2^l)
-  torch::Tensor coords_;                // (B*H*W1, 1, 1, 1) x coordinate of each pixel
+  std::vector<torch::Tensor> pyramid_;  // (B*H*W1, W2/2^l)
+  torch::Tensor coords_;                // (B*H*W1,) x coordinate of each pixel
 };
 
 }  // namespace defom::models

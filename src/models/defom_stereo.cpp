@@ -1,7 +1,10 @@
 #include "models/defom_stereo.h"
 
+#include <ATen/autocast_mode.h>
+
 #include <chrono>
 #include <cmath>
+#include <optional>
 #include <set>
 #include <stdexcept>
 
@@ -29,6 +32,30 @@ class StageTimer {
   StageTimes* times_;
   const char* stage_;
   std::chrono::steady_clock::time_point start_;
+};
+
+// CPU autocast to bfloat16 for the scope (model.precision: bf16): convolutions and matrix products
+// run in bf16 as the reference's --mixed_precision runs them in fp16 under CUDA autocast.
+// `enable` false turns autocast off for the scope (the fp32 correlation).
+class AutocastScope {
+ public:
+  explicit AutocastScope(bool enable)
+      : prev_enabled_(at::autocast::is_cpu_enabled()),
+        prev_dtype_(at::autocast::get_autocast_cpu_dtype()) {
+    at::autocast::set_cpu_enabled(enable);
+    if (enable) at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
+  }
+  ~AutocastScope() {
+    at::autocast::set_cpu_enabled(prev_enabled_);
+    at::autocast::set_autocast_cpu_dtype(prev_dtype_);
+    if (!prev_enabled_) at::autocast::clear_cache();
+  }
+  AutocastScope(const AutocastScope&) = delete;
+  AutocastScope& operator=(const AutocastScope&) = delete;
+
+ private:
+  bool prev_enabled_;
+  at::ScalarType prev_dtype_;
 };
 
 }  // namespace
@@ -103,6 +130,9 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   auto right = ((right_in - img_mean) / img_std).contiguous(fmt);
   const int64_t B = left.size(0), h = left.size(2), w = left.size(3);
   const int64_t f = int64_t{1} << cfg.n_downsample;
+  const bool bf16 = cfg.precision == "bf16";
+  std::optional<AutocastScope> autocast;
+  if (bf16) autocast.emplace(true);
 
   DefomEncoderOutput dav2;
   StageTimer t_dav2(profile, "dav2");
@@ -111,10 +141,19 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   StageTimer t_enc(profile, "encoders");
 
   auto cnet_out = cnet->forward(left, dav2.context, cfg.n_gru_layers);
-  torch::Tensor dfeat;
-  if (fnet->convd) dfeat = torch::cat({dav2.left_feat, dav2.right_feat}, 0);
-  auto fmaps = fnet(torch::cat({left, right}, 0), dfeat).split(B, 0);
-  auto fmap1 = fmaps[0], fmap2 = fmaps[1];
+  torch::Tensor fmap1, fmap2;
+  if (torch::GradMode::is_enabled()) {
+    torch::Tensor dfeat;
+    if (fnet->convd) dfeat = torch::cat({dav2.left_feat, dav2.right_feat}, 0);
+    auto fmaps = fnet(torch::cat({left, right}, 0), dfeat).split(B, 0);
+    fmap1 = fmaps[0];
+    fmap2 = fmaps[1];
+  } else {
+    // Without autograd one image at a time: instance norm is per sample, and the full-resolution
+    // activations of a batch of two would double the peak memory.
+    fmap1 = fnet(left, dav2.left_feat);
+    fmap2 = fnet(right, dav2.right_feat);
+  }
   if (trace) {
     for (size_t l = 0; l < cnet_out.size(); ++l) {
       (*trace)["cnet.level" + std::to_string(l) + ".out0"] = cnet_out[l][0];
@@ -129,15 +168,24 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
     net.push_back(torch::tanh(cnet_out[l][0]));
     // The GRUs' context convolutions run once here, not every iteration (reference).
     auto zqr = context_zqr_convs[l]->as<nn::Conv2d>()->forward(torch::relu(cnet_out[l][1]));
-    inp.push_back(zqr.split(zqr.size(1) / 3, 1));
+    // [cz, cr] feed the fused z/r convolution, cq the q convolution: contiguous in the
+    // working layout so the per-iteration additions stream.
+    const int64_t hd = zqr.size(1) / 3;
+    inp.push_back(
+        {zqr.narrow(1, 0, 2 * hd).contiguous(fmt), zqr.narrow(1, 2 * hd, hd).contiguous(fmt)});
   }
 
   t_enc.stop();
   StageTimer t_vol(profile, "corr_volume");
+  std::optional<AutocastScope> fp32_corr;
+  if (bf16) fp32_corr.emplace(false);  // the correlation volume and lookups stay fp32 (reference)
   CorrBlock1D corr_fn(fmap1, fmap2, cfg.corr_levels, cfg.corr_radius, cfg.scale_list,
                       cfg.scale_corr_radius);
+  fp32_corr.reset();
+  // The disparity itself is always fp32 (bf16 has 8 mantissa bits: 0.5 px at 100 px).
   torch::Tensor disp =
-      cfg.depth_init ? dav2.init_disp : torch::zeros({B, 1, h / f, w / f}, fmap1.options());
+      cfg.depth_init ? dav2.init_disp.to(torch::kFloat32)
+                     : torch::zeros({B, 1, h / f, w / f}, fmap1.options().dtype(torch::kFloat32));
   t_vol.stop();
   const double max_delta = std::pow(2.0, cfg.corr_levels - 1) * cfg.corr_radius;
   std::vector<torch::Tensor> predictions;
@@ -155,7 +203,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
       StageTimer t_upd(profile, "scale_updates");
       upd = scale_update_block->forward(net, inp, corr, disp, want_mask);
       // Scale update (paper Eq. 5): d <- relu6(exp(0.25 * head)) * d.
-      auto scale = torch::relu6(torch::exp(0.25 * upd.head));
+      auto scale = torch::relu6(torch::exp(0.25 * upd.head.to(torch::kFloat32)));
       disp = scale * disp;
       if (trace) {
         (*trace)[p + "corr"] = corr;
@@ -168,7 +216,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
       StageTimer t_upd(profile, "delta_updates");
       upd = update_block->forward(net, inp, corr, disp, want_mask);
       // Delta update, limited to the search range to avoid instability (reference).
-      auto delta = torch::clamp(upd.head, -max_delta, max_delta);
+      auto delta = torch::clamp(upd.head.to(torch::kFloat32), -max_delta, max_delta);
       disp = disp + delta;
       if (trace) {
         (*trace)[p + "corr"] = corr;
@@ -181,7 +229,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
     }
     if (test_mode && itr < iters - 1) continue;
     StageTimer t_up(profile, "upsampling");
-    auto up = upsample_disp(disp, upd.mask);
+    auto up = upsample_disp(disp, upd.mask.to(torch::kFloat32));
     if (trace) (*trace)["output.pred" + std::to_string(predictions.size())] = up;
     predictions.push_back(up);
   }

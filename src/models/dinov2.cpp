@@ -1,5 +1,6 @@
 #include "models/dinov2.h"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
@@ -34,9 +35,24 @@ torch::Tensor AttentionImpl::forward(const torch::Tensor& x) {
   auto q = qkv_[0] * scale;
   auto k = qkv_[1];
   auto v = qkv_[2];
-  auto attn = torch::matmul(q, k.transpose(-2, -1)).softmax(-1);
-  auto out = torch::matmul(attn, v).transpose(1, 2).reshape({B, N, C});
-  return proj(out);
+  const auto kt = k.transpose(-2, -1);
+  // The attention matrix is B*heads*N^2: 24 GB for both views of a full-resolution Middlebury
+  // pair (22,320 tokens). Without autograd, rows of queries are taken in blocks that keep it
+  // under ~256 MB; softmax is per row, so the result is the same.
+  const int64_t bytes_per_row = B * num_heads * N * static_cast<int64_t>(q.element_size());
+  const int64_t rows = std::max<int64_t>(1, (int64_t{256} << 20) / bytes_per_row);
+  torch::Tensor out;
+  if (torch::GradMode::is_enabled() || rows >= N) {
+    out = torch::matmul(torch::matmul(q, kt).softmax(-1), v);
+  } else {
+    out = torch::empty({B, num_heads, N, C / num_heads}, v.options());
+    for (int64_t i0 = 0; i0 < N; i0 += rows) {
+      const int64_t n = std::min(rows, N - i0);
+      auto attn = torch::matmul(q.narrow(2, i0, n), kt).softmax(-1);
+      out.narrow(2, i0, n).copy_(torch::matmul(attn, v));
+    }
+  }
+  return proj(out.transpose(1, 2).reshape({B, N, C}));
 }
 
 MlpImpl::MlpImpl(int64_t dim, int64_t hidden) {

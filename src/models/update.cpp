@@ -6,6 +6,17 @@ namespace defom::models {
 
 namespace nn = torch::nn;
 
+// torch::cat keeps channels-last only when every input suggests it, and a one-channel tensor
+// (the disparity) is ambiguous; bring the inputs to `fmt` so the result stays in the working
+// layout instead of falling back to NCHW (which made the GRU convolutions reorder their input).
+// Likewise the dtype: with model.precision bf16 an fp32 part (an interpolated hidden state) would
+// promote the whole concatenation to fp32, on ATen's slow mixed-type path.
+static torch::Tensor cat_channels(std::vector<torch::Tensor> parts, at::MemoryFormat fmt) {
+  const auto dtype = parts.front().scalar_type();
+  for (auto& p : parts) p = p.to(dtype).contiguous(fmt);
+  return torch::cat(parts, 1);
+}
+
 static nn::Conv2d make_conv(int64_t in, int64_t out, int64_t k) {
   return nn::Conv2d(nn::Conv2dOptions(in, out, k).padding(k / 2));
 }
@@ -23,12 +34,29 @@ ConvGRUImpl::ConvGRUImpl(int64_t hidden_dim, int64_t input_dim) {
 
 torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<torch::Tensor>& c,
                                    const std::vector<torch::Tensor>& inputs) {
-  auto x = torch::cat(inputs, 1);
-  auto hx = torch::cat({h, x}, 1);
-  auto z = torch::sigmoid(convz(hx) + c[0]);
-  auto r = torch::sigmoid(convr(hx) + c[1]);
-  auto q = torch::tanh(convq(torch::cat({r * h, x}, 1)) + c[2]);
-  return (1 - z) * h + z * q;
+  std::vector<torch::Tensor> parts{h};
+  parts.insert(parts.end(), inputs.begin(), inputs.end());
+  const auto fmt = h.suggest_memory_format();
+  auto hx = cat_channels(parts, fmt);
+  // z and r read the same input: one convolution with both weights (the state dict keeps convz
+  // and convr). c[0] is the context term of both gates, c[1] that of q (added once per forward).
+  auto w = torch::cat({convz->weight, convr->weight}, 0);
+  auto b = torch::cat({convz->bias, convr->bias}, 0);
+  auto zr = torch::conv2d(hx, w, b, 1, 1);
+  const bool inplace = !zr.requires_grad();
+  zr = inplace ? zr.add_(c[0]).sigmoid_() : torch::sigmoid(zr + c[0]);
+  const int64_t hd = h.size(1);
+  auto z = zr.narrow(1, 0, hd), r = zr.narrow(1, hd, hd);
+  // q's input is [r*h, x]: overwrite the h part of hx (no second concatenation).
+  if (inplace) {
+    hx.narrow(1, 0, hd).copy_(r * h);
+  } else {
+    hx = cat_channels({r * h, hx.narrow(1, hd, hx.size(1) - hd)}, fmt);
+  }
+  auto q = convq(hx);
+  q = inplace ? q.add_(c[1]).tanh_() : torch::tanh(q + c[1]);
+  // (1 - z) * h + z * q as one pass.
+  return torch::lerp(h, q, z);
 }
 
 BasicMotionEncoderImpl::BasicMotionEncoderImpl(int64_t cor_planes) {
@@ -41,10 +69,16 @@ BasicMotionEncoderImpl::BasicMotionEncoderImpl(int64_t cor_planes) {
 
 torch::Tensor BasicMotionEncoderImpl::forward(const torch::Tensor& disp,
                                               const torch::Tensor& corr) {
-  auto cor = torch::relu(convc2(torch::relu(convc1(corr))));
-  auto dis = torch::relu(convd2(torch::relu(convd1(disp))));
-  auto out = torch::relu(conv(torch::cat({cor, dis}, 1)));
-  return torch::cat({out, disp}, 1);
+  const auto fmt = corr.suggest_memory_format();
+  auto cor = convc2(convc1(corr).relu_()).relu_();
+  // A one-channel input leaves mkldnn free to answer in NCHW; follow the correlation's layout.
+  auto dis = convd1(disp).relu_().contiguous(fmt);
+  dis = convd2(dis).relu_();
+  // In-place ReLUs on fresh convolution outputs: autograd-safe (the convolution's backward
+  // does not need its output) and one allocation fewer each.
+  auto out = conv(cat_channels({cor, dis}, fmt)).relu_();
+  // disp is fp32 while `out` may be bf16 (model.precision): the next convolution would cast it.
+  return cat_channels({out, disp}, fmt);
 }
 
 MultiUpdateBlockImpl::MultiUpdateBlockImpl(int64_t cor_planes, const std::vector<int>& hd,

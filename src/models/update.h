@@ -12,12 +12,13 @@ namespace defom::models {
 
 struct DispHeadImpl : torch::nn::Module {
   DispHeadImpl(int64_t input_dim, int64_t hidden_dim);
-  torch::Tensor forward(const torch::Tensor& x) { return conv2(torch::relu(conv1(x))); }
+  torch::Tensor forward(const torch::Tensor& x) { return conv2(conv1(x).relu_()); }
   torch::nn::Conv2d conv1{nullptr}, conv2{nullptr};
 };
 TORCH_MODULE(DispHead);
 
-// z = sigmoid(convz[h,x] + cz), r = sigmoid(convr[h,x] + cr), q = tanh(convq[r*h,x] + cq).
+// z = sigmoid(convz[h,x] + cz), r = sigmoid(convr[h,x] + cr), q = tanh(convq[r*h,x] + cq),
+// h' = (1-z) h + z q. czrq = {[cz, cr], cq}: the gates' context terms, computed once per forward.
 struct ConvGRUImpl : torch::nn::Module {
   ConvGRUImpl(int64_t hidden_dim, int64_t input_dim);
   torch::Tensor forward(const torch::Tensor& h, const std::vector<torch::Tensor>& czrq,
@@ -43,7 +44,7 @@ struct UpdateOutput {
 struct MultiUpdateBlockImpl : torch::nn::Module {
   MultiUpdateBlockImpl(int64_t cor_planes, const std::vector<int>& hidden_dims, int n_gru_layers,
                        int n_downsample);
-  // net: hidden states [1/4, 1/8, 1/16] (updated in place); inp: per level {cz, cr, cq}.
+  // net: hidden states [1/4, 1/8, 1/16] (updated in place); inp: per level {[cz, cr], cq}.
   UpdateOutput forward(std::vector<torch::Tensor>& net,
                        const std::vector<std::vector<torch::Tensor>>& inp,
                        const torch::Tensor& corr, const torch::Tensor& disp, bool want_mask = true);

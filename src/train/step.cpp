@@ -35,8 +35,8 @@ double clip_grad_norm(const std::vector<torch::Tensor>& params, double max_norm)
 
 StepStats train_step(models::DEFOMStereo& model, torch::optim::AdamW& opt,
                      const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& gt,
-                     const torch::Tensor& valid, int iters, int scale_iters, double lr,
-                     double clip) {
+                     const torch::Tensor& valid, int iters, int scale_iters, double lr, double clip,
+                     const GradientHook& after_backward) {
   opt.zero_grad();
   auto preds = model->forward(left, right, iters, scale_iters, /*test_mode=*/false);
   auto seq = sequence_loss(preds, gt, valid);
@@ -51,6 +51,7 @@ StepStats train_step(models::DEFOMStereo& model, torch::optim::AdamW& opt,
   for (const auto& group : opt.param_groups()) {
     for (const auto& p : group.params()) params.push_back(p);
   }
+  if (after_backward) after_backward(params);
   stats.grad_norm = clip_grad_norm(params, clip);
   if (!std::isfinite(stats.grad_norm)) {
     opt.zero_grad();

@@ -4,6 +4,7 @@
 
 #include <torch/torch.h>
 
+#include <functional>
 #include <memory>
 #include <vector>
 
@@ -30,12 +31,16 @@ void set_learning_rate(torch::optim::Optimizer& opt, double lr);
 // torch.nn.utils.clip_grad_norm_ (PyTorch 1.13): returns the total norm before clipping.
 double clip_grad_norm(const std::vector<torch::Tensor>& params, double max_norm);
 
+// Called between backward and clipping with the optimizer's parameters: distributed training
+// averages their gradients over the ranks there (DDP), so clipping sees the global gradient.
+using GradientHook = std::function<void(const std::vector<torch::Tensor>& params)>;
+
 // Runs one step at learning rate `lr`. The model must already be in train mode with its
 // BatchNorm frozen as the caller wants it. Throws std::runtime_error if the loss or the
-// gradient norm is not finite (nothing is updated then).
+// gradient norm is not finite (nothing is updated then); exceptions of the hook propagate.
 StepStats train_step(models::DEFOMStereo& model, torch::optim::AdamW& opt,
                      const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& gt,
-                     const torch::Tensor& valid, int iters, int scale_iters, double lr,
-                     double clip);
+                     const torch::Tensor& valid, int iters, int scale_iters, double lr, double clip,
+                     const GradientHook& after_backward = {});
 
 }  // namespace defom::train

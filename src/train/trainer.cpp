@@ -4,6 +4,7 @@
 #include <filesystem>
 #include <iomanip>
 #include <iostream>
+#include <set>
 #include <sstream>
 
 #include "data/datasets.h"
@@ -11,6 +12,7 @@
 #include "eval/evaluate.h"
 #include "io/checkpoint.h"
 #include "models/weights.h"
+#include "train/distributed.h"
 #include "train/schedule.h"
 #include "util/run_log.h"
 #include "util/tfevents.h"
@@ -23,6 +25,7 @@ struct Trainer::Impl {
   std::unique_ptr<OneCycleSchedule> schedule;
   std::unique_ptr<util::EventWriter> events;
   std::unique_ptr<util::JsonlLog> jsonl;
+  std::ostream quiet{nullptr};  // the log of ranks other than 0 (discards everything)
 };
 
 namespace {
@@ -31,13 +34,34 @@ std::string state_key(const torch::Tensor& p) {
   return c10::guts::to_string(p.unsafeGetTensorImpl());
 }
 
+// Every parameter and buffer of the model once (shared modules appear once), in module order.
+std::vector<torch::Tensor> unique_tensors(const torch::nn::Module& m, bool buffers_only) {
+  std::vector<torch::Tensor> out;
+  std::set<const void*> seen;
+  auto add = [&](const torch::Tensor& t) {
+    if (t.defined() && seen.insert(t.unsafeGetTensorImpl()).second) out.push_back(t);
+  };
+  if (!buffers_only)
+    for (const auto& p : m.parameters()) add(p);
+  for (const auto& b : m.buffers()) add(b);
+  return out;
+}
+
 }  // namespace
 
 Trainer::Trainer(const Config& cfg, TrainerOptions opts)
     : cfg_(cfg), opts_(std::move(opts)), impl_(std::make_unique<Impl>()) {
   validate(cfg_);
   if (!opts_.log) opts_.log = &std::cerr;
+  if (!is_main()) opts_.log = &impl_->quiet;  // rank 0 alone logs (the reference's rank-0 logger)
   auto& log = *opts_.log;
+  const int world = world_size();
+  if (world > 1 && cfg_.train.batch_size % world != 0) {
+    throw std::invalid_argument("train.batch_size " + std::to_string(cfg_.train.batch_size) +
+                                " is the global batch: it must divide evenly over the " +
+                                std::to_string(world) + " ranks");
+  }
+  // Every rank seeds alike (the reference's seed_everything); rank 0's weights are broadcast.
   torch::manual_seed(static_cast<uint64_t>(cfg_.train.seed));
   model_ = models::DEFOMStereo(cfg_.model);
   const bool has_latest = fs::exists(latest_path());
@@ -49,7 +73,9 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
                                 ": pass --resume to continue it, or choose another train.name "
                                 "(nothing is overwritten)");
   }
-  if (!opts_.resume) {
+  // Rank 0 alone reads pretrained weights: the broadcast below gives them to the others, so
+  // they need not exist on every machine.
+  if (!opts_.resume && is_main()) {
     if (!cfg_.train.restore_ckpt.empty()) {
       auto r = models::load_checkpoint(model_, cfg_.train.restore_ckpt, cfg_.train.restore_strict);
       log << "restored " << r.loaded << " tensors from " << cfg_.train.restore_ckpt;
@@ -78,11 +104,31 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
     load_state(latest_path());
     log << "resumed " << latest_path() << " at step " << step_ << "\n";
   }
-  fs::create_directories(run_dir());
-  save_config(cfg_, (fs::path(run_dir()) / "config.yaml").string());
-  // The weights before training: what "untrained" means in before/after comparisons.
-  if (!opts_.resume)
-    models::save_checkpoint(model_, (fs::path(run_dir()) / "initial.pth").string());
+  if (world > 1) {
+    auto& dist = *opts_.dist;
+    // All ranks must continue from the same point of the same run.
+    const std::vector<int64_t> mine = {step_, loader_epoch_, loader_batch_};
+    const auto main_pos = dist.broadcast_ints(mine);
+    const bool same = main_pos == mine;
+    const auto agree = dist.average({same ? 1.0 : 0.0});
+    if (agree[0] != 1.0) {
+      throw DistributedError("rank " + std::to_string(dist.rank()) + ": the ranks resumed from " +
+                             "different points (rank 0 at step " + std::to_string(main_pos[0]) +
+                             ", this rank at step " + std::to_string(step_) + "): every rank " +
+                             "must read the same " + latest_path());
+    }
+    // DDP's initial synchronisation: rank 0's parameters and buffers everywhere.
+    dist.broadcast(unique_tensors(*model_, /*buffers_only=*/false));
+    log << "distributed: " << world << " ranks (Gloo), " << cfg_.train.batch_size / world
+        << " of the batch of " << cfg_.train.batch_size << " on each\n";
+  }
+  if (is_main()) {
+    fs::create_directories(run_dir());
+    save_config(cfg_, (fs::path(run_dir()) / "config.yaml").string());
+    // The weights before training: what "untrained" means in before/after comparisons.
+    if (!opts_.resume)
+      models::save_checkpoint(model_, (fs::path(run_dir()) / "initial.pth").string());
+  }
   log << "model: " << cfg_.model.dinov2_encoder
       << (cfg_.model.uses_dav2() ? "" : " (no DAv2: RAFT-Stereo baseline)") << ", " << std::fixed
       << std::setprecision(2) << model_->count_parameters(true) / 1e6 << "M trainable parameters ("
@@ -90,6 +136,9 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
 }
 
 Trainer::~Trainer() = default;
+
+int Trainer::world_size() const { return opts_.dist ? opts_.dist->world_size() : 1; }
+bool Trainer::is_main() const { return !opts_.dist || opts_.dist->is_main(); }
 
 std::string Trainer::run_dir() const {
   return (fs::path(cfg_.train.checkpoint_dir) / cfg_.train.name).string();
@@ -197,19 +246,34 @@ int64_t Trainer::run() {
     opts_.dataset = data::make_training_mix(tc.train_datasets, tc.folds(), cfg_.data);
   }
   auto lopts = data::LoaderOptions::training(tc);
+  const int world = world_size();
+  Distributed* dist = world > 1 ? opts_.dist.get() : nullptr;
+  if (dist) {
+    // The reference: batch_size // world_size per rank, DistributedSampler shards; batch k of
+    // every rank together is batch k of a single process with the global batch.
+    lopts.batch_size = tc.batch_size / world;
+    lopts.num_replicas = world;
+    lopts.rank = dist->rank();
+  }
   lopts.start_epoch = loader_epoch_;
   lopts.start_batch = loader_batch_;
   lopts.on_error = data::OnError::Skip;
   lopts.warn = [&log](const std::string& m) { log << "warning: " << m << "\n"; };
   data::Loader loader(opts_.dataset, lopts);
   log << "training on " << opts_.dataset->name() << ": " << opts_.dataset->size() << " samples, "
-      << loader.batches_per_epoch() << " batches of " << tc.batch_size << " per epoch, crop "
-      << tc.image_size[0] << "x" << tc.image_size[1] << ", " << tc.train_iters << " iterations ("
-      << tc.scale_iters << " scale updates)\n";
+      << loader.batches_per_epoch() << " batches of " << tc.batch_size
+      << (dist ? " (" + std::to_string(lopts.batch_size) + " on each of " + std::to_string(world) +
+                     " ranks)"
+               : std::string())
+      << " per epoch, crop " << tc.image_size[0] << "x" << tc.image_size[1] << ", "
+      << tc.train_iters << " iterations (" << tc.scale_iters << " scale updates)\n";
   const std::string logdir = (fs::path(tc.log_dir) / tc.name).string();
-  fs::create_directories(logdir);
-  impl_->events = std::make_unique<util::EventWriter>(logdir);
-  impl_->jsonl = std::make_unique<util::JsonlLog>((fs::path(logdir) / "train.jsonl").string());
+  const bool main = is_main();
+  if (main) {
+    fs::create_directories(logdir);
+    impl_->events = std::make_unique<util::EventWriter>(logdir);
+    impl_->jsonl = std::make_unique<util::JsonlLog>((fs::path(logdir) / "train.jsonl").string());
+  }
   util::RunningMeans means(tc.log_freq);
   const int64_t end =
       opts_.stop_after >= 0 ? std::min<int64_t>(opts_.stop_after, tc.num_steps) : tc.num_steps;
@@ -217,6 +281,20 @@ int64_t Trainer::run() {
   const torch::Device device(tc.device);
   model_->train();
   if (tc.freeze_bn) model_->freeze_bn();
+  GradientHook average_gradients;
+  std::vector<torch::Tensor> buffers;
+  if (dist) {
+    average_gradients = [dist](const std::vector<torch::Tensor>& params) {
+      dist->average_gradients(params);
+    };
+    // Unfrozen BatchNorm normalises with each rank's own samples (no SyncBatchNorm here); its
+    // running statistics follow rank 0's, as DDP's broadcast_buffers does.
+    if (!tc.freeze_bn) {
+      buffers = unique_tensors(*model_, /*buffers_only=*/true);
+      log << "warning: train.freeze_bn=false with " << world << " ranks: BatchNorm uses each "
+          << "rank's " << lopts.batch_size << " samples, not the global batch\n";
+    }
+  }
 
   while (step_ < end) {
     auto batch = loader.next();
@@ -225,9 +303,27 @@ int64_t Trainer::run() {
     const double lr = impl_->schedule->lr(step_);
     StepStats stats;
     try {
+      if (dist) {
+        dist->set_step(step_);
+        if (!buffers.empty()) dist->broadcast(buffers);
+      }
       stats = train_step(model_, *opt_, batch->left.to(device), batch->right.to(device),
                          batch->disp.to(device), batch->valid.to(device), tc.train_iters,
-                         tc.scale_iters, lr, tc.clip_grad_norm);
+                         tc.scale_iters, lr, tc.clip_grad_norm, average_gradients);
+      if (dist) {
+        // The logged loss and metrics are those of the global batch (means of the ranks' means:
+        // exact when every rank has as many valid pixels, as with dense ground truth).
+        const auto m = dist->average({stats.loss, stats.metrics.epe, stats.metrics.px1,
+                                      stats.metrics.px3, stats.metrics.px5});
+        stats.loss = m[0];
+        stats.metrics.epe = m[1];
+        stats.metrics.px1 = m[2];
+        stats.metrics.px3 = m[3];
+        stats.metrics.px5 = m[4];
+      }
+    } catch (const DistributedError& e) {
+      throw DistributedError(std::string(e.what()) + "; the last good checkpoint is " +
+                             latest_path() + " (if any); training stopped");
     } catch (const std::exception& e) {
       std::ostringstream files;
       for (const auto& f : batch->files) files << "\n  " << f;
@@ -242,7 +338,7 @@ int64_t Trainer::run() {
         {"loss", stats.loss},       {"epe", stats.metrics.epe}, {"1px", stats.metrics.px1},
         {"3px", stats.metrics.px3}, {"5px", stats.metrics.px5}, {"grad_norm", stats.grad_norm}};
     const bool print = means.push(scalars);
-    if (print || step_ == end) {
+    if (main && (print || step_ == end)) {
       auto m = means.take();
       m["lr"] = lr;
       log << progress.line(step_, m) << "\n" << std::flush;
@@ -254,6 +350,7 @@ int64_t Trainer::run() {
       impl_->events->flush();
       impl_->jsonl->write(rec);
     }
+    if (!main) continue;  // rank 0 alone writes checkpoints and validates
     if (step_ % tc.save_latest_ckpt_freq == 0) save_state(latest_path());
     if (step_ % tc.save_ckpt_freq == 0) {
       models::save_checkpoint(
@@ -279,10 +376,15 @@ int64_t Trainer::run() {
       if (tc.freeze_bn) model_->freeze_bn();
     }
   }
-  if (step_ % tc.save_latest_ckpt_freq != 0) save_state(latest_path());
-  if (step_ >= tc.num_steps) {
+  if (main && step_ % tc.save_latest_ckpt_freq != 0) save_state(latest_path());
+  if (main && step_ >= tc.num_steps) {
     models::save_checkpoint(model_, final_path());
     log << "finished: " << final_path() << "\n";
+  }
+  // No rank reports success before rank 0 has written the last files.
+  if (dist) {
+    dist->set_step(step_);
+    dist->barrier();
   }
   if (loader.skipped() > 0)
     log << "skipped " << loader.skipped() << " unreadable samples (see warnings)\n";

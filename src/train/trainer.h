@@ -8,6 +8,8 @@
 //   <checkpoint_dir>/N/<step>_N.pth       every save_ckpt_freq steps: weights only
 //   <checkpoint_dir>/N/N.pth              the final weights
 //   <log_dir>/N/train.jsonl, events.out.tfevents.*   the logged scalars
+// In a distributed run (TrainerOptions::dist) rank 0 alone writes these files and logs; every
+// rank resumes from the same latest.pth (a shared checkpoint_dir, or a copy on each machine).
 // All are written atomically (temporary file + rename): an interrupted run never leaves a broken
 // file where a good one was.
 #pragma once
@@ -29,6 +31,8 @@ class StereoDataset;
 
 namespace defom::train {
 
+class Distributed;
+
 struct TrainerOptions {
   bool resume = false;          // continue from latest.pth of the run
   int64_t stop_after = -1;      // stop (as if killed) after this global step; -1 = run to num_steps
@@ -38,6 +42,10 @@ struct TrainerOptions {
   // Validation data (EPE etc. every val_freq steps); default: none unless eval.datasets resolve.
   std::shared_ptr<const data::StereoDataset> validation;
   std::string validation_protocol = "things";  // eval::protocol_by_name
+  // Data-parallel training over the ranks of this process group (null or world size 1: a single
+  // process). train.batch_size is then the global batch, split evenly over the ranks as the
+  // reference does; rank 0 validates alone (the others wait in their next collective).
+  std::shared_ptr<Distributed> dist;
 };
 
 // Thrown when training must stop (non-finite loss or gradient): names the step and sample files;
@@ -66,6 +74,8 @@ class Trainer {
 
  private:
   struct Impl;
+  int world_size() const;
+  bool is_main() const;  // rank 0 (or single process): logs and writes files
   Config cfg_;
   TrainerOptions opts_;
   models::DEFOMStereo model_{nullptr};

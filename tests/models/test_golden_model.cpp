@@ -165,4 +165,31 @@ TEST_P(TestModeGolden, Batch2TestMode32Iterations) {
 }
 
 INSTANTIATE_TEST_SUITE_P(MemoryFormat, TestModeGolden, ::testing::Values(false, true),
-                         [](const auto& info) { return info.param ? "ChannelsLast" : "Contiguous"; });
+                         [](const auto& info) {
+                           return info.param ? "ChannelsLast" : "Contiguous";
+                         });
+
+// model.precision bf16 is an approximation: its cost against the reference's fp32 output is
+// measured here and bounded (the README states the figures).
+TEST(TestModeGoldenBf16, Batch2TestMode32IterationsWithinBound) {
+  DEFOM_REQUIRE_GOLDEN();
+  auto j = golden_json("model_vits_b2_96x160_test.json");
+  auto g = golden_tensors("model_vits_b2_96x160_test.pt");
+  auto cfg = model_config_from_json(j.at("model"));
+  cfg.precision = "bf16";
+  auto model = filled_model(cfg);
+  model->to_channels_last();
+  torch::InferenceMode im;
+  auto preds =
+      model->forward(g["input.left"], g["input.right"], j.at("iters"), j.at("scale_iters"), true);
+  ASSERT_EQ(preds.size(), 1u);
+  ASSERT_EQ(preds[0].scalar_type(), torch::kFloat32);  // the disparity stays fp32
+  const auto& ref = g["output.disp"];
+  const double epe = (preds[0] - ref).abs().mean().item<double>();
+  const double max_err = max_abs_error(preds[0], ref);
+  const double range = (ref.max() - ref.min()).item<double>();
+  std::printf("bf16 vs fp32 reference: mean |d| %.4f px, max %.4f px (disparity range %.2f px)\n",
+              epe, max_err, range);
+  EXPECT_GT(epe, 0.0);  // it really ran in bf16
+  EXPECT_LT(epe, 0.05 * range);
+}

@@ -1,0 +1,60 @@
+# libFuzzer harnesses for every parser (issue #10). Built only with -DDEFOM_BUILD_FUZZERS=ON and
+# clang; scripts/fuzz.sh configures build-fuzz, builds them and runs each for N executions.
+#
+# Sanitizers: our own sources are recompiled here with -fsanitize=fuzzer-no-link plus
+# DEFOM_FUZZ_SANITIZERS (default address,undefined), so coverage feedback and ASan/UBSan cover
+# exactly our code. LibTorch, OpenCV, yaml-cpp and the codecs are Debian's prebuilt (gcc) libraries:
+# ASan still intercepts their malloc/free, but their code is neither instrumented nor checked.
+if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+  message(FATAL_ERROR "DEFOM_BUILD_FUZZERS needs clang (libFuzzer): configure with "
+                      "-DCMAKE_CXX_COMPILER=clang++ (scripts/fuzz.sh does)")
+endif()
+
+set(DEFOM_FUZZ_SANITIZERS "address,undefined" CACHE STRING "sanitizers for the fuzz builds")
+set(DEFOM_FUZZ_FLAGS -fsanitize=${DEFOM_FUZZ_SANITIZERS} -fno-sanitize-recover=all
+                     -fno-omit-frame-pointer -g)
+
+# Our sources, instrumented. One static library per layer, like the main build.
+function(defom_fuzz_library name)
+  set(srcs)
+  foreach(pattern ${ARGN})
+    file(GLOB found CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/${pattern})
+    list(APPEND srcs ${found})
+  endforeach()
+  add_library(${name} STATIC ${srcs} ${CMAKE_SOURCE_DIR}/src/util/empty.cpp)
+  target_include_directories(${name} PUBLIC ${CMAKE_SOURCE_DIR}/src)
+  target_compile_options(${name} PRIVATE ${DEFOM_WARNINGS} -fsanitize=fuzzer-no-link
+                                         ${DEFOM_FUZZ_FLAGS})
+endfunction()
+
+defom_fuzz_library(defomfuzz_base util/*.cpp io/config*.cpp io/formats*.cpp)
+target_include_directories(defomfuzz_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(defomfuzz_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json
+                                            Threads::Threads CLI11::CLI11)
+
+defom_fuzz_library(defomfuzz_io io/checkpoint*.cpp)
+target_include_directories(defomfuzz_io SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
+target_link_libraries(defomfuzz_io PUBLIC defomfuzz_base ${TORCH_LIBRARIES})
+
+# The ground-truth decoders only (datasets_decode + its helpers); torch-free.
+defom_fuzz_library(defomfuzz_data data/datasets_decode.cpp data/datasets_util.cpp)
+target_link_libraries(defomfuzz_data PUBLIC defomfuzz_base)
+
+# defom_fuzzer(NAME LIB): fuzz/NAME.cpp -> build-fuzz/fuzz/NAME.
+function(defom_fuzzer name lib)
+  add_executable(${name} ${CMAKE_CURRENT_SOURCE_DIR}/${name}.cpp)
+  target_link_libraries(${name} PRIVATE ${lib})
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_compile_options(${name} PRIVATE ${DEFOM_WARNINGS} -fsanitize=fuzzer ${DEFOM_FUZZ_FLAGS})
+  target_link_options(${name} PRIVATE -fsanitize=fuzzer ${DEFOM_FUZZ_FLAGS})
+  list(APPEND DEFOM_FUZZERS ${name})
+  set(DEFOM_FUZZERS ${DEFOM_FUZZERS} PARENT_SCOPE)
+endfunction()
+
+defom_fuzzer(fuzz_pfm defomfuzz_base)
+defom_fuzzer(fuzz_png_disparity defomfuzz_base)
+defom_fuzzer(fuzz_config defomfuzz_base)
+defom_fuzzer(fuzz_dataset_decode defomfuzz_data)
+defom_fuzzer(fuzz_checkpoint_zip defomfuzz_io)
+defom_fuzzer(fuzz_checkpoint_pickle defomfuzz_io)
+add_custom_target(fuzzers DEPENDS ${DEFOM_FUZZERS})

@@ -1,0 +1,258 @@
+// c10d rendezvous (TCPStore) and Gloo collectives for data-parallel training (see distributed.h).
+#include "train/distributed.h"
+
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <sstream>
+#include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
+#include <torch/csrc/distributed/c10d/TCPStore.hpp>
+
+namespace defom::train {
+
+namespace {
+
+// The first line of an exception's message (c10::Error without its backtrace).
+std::string short_what(const std::exception& e) {
+  std::string s;
+  if (const auto* ce = dynamic_cast<const c10::Error*>(&e))
+    s = ce->what_without_backtrace();
+  else
+    s = e.what();
+  const auto nl = s.find('\n');
+  if (nl != std::string::npos) s = s.substr(0, nl);
+  return s;
+}
+
+int env_int(const char* name, int fallback) {
+  const char* v = std::getenv(name);
+  if (!v || !*v) return fallback;
+  char* end = nullptr;
+  const long x = std::strtol(v, &end, 10);
+  if (*end != '\0' || x < 0 || x > (1L << 30))
+    throw DistributedError(std::string("environment variable ") + name + "=" + v +
+                           " is not a non-negative integer");
+  return static_cast<int>(x);
+}
+
+bool is_loopback(const std::string& addr) {
+  return addr == "localhost" || addr.rfind("127.", 0) == 0 || addr == "::1";
+}
+
+std::chrono::milliseconds millis(double seconds) {
+  return std::chrono::milliseconds(static_cast<int64_t>(seconds * 1000.0));
+}
+
+// Consecutive runs of tensors of one dtype and device (one flat buffer each).
+std::vector<std::vector<size_t>> groups_by_type(const std::vector<torch::Tensor>& ts,
+                                                size_t max_bytes) {
+  std::vector<std::vector<size_t>> groups;
+  size_t bytes = 0;
+  for (size_t i = 0; i < ts.size(); ++i) {
+    const size_t nb = static_cast<size_t>(ts[i].numel()) * ts[i].element_size();
+    const bool same = !groups.empty() &&
+                      ts[groups.back().back()].scalar_type() == ts[i].scalar_type() &&
+                      ts[groups.back().back()].device() == ts[i].device();
+    if (!same || bytes + nb > max_bytes) {
+      groups.emplace_back();
+      bytes = 0;
+    }
+    groups.back().push_back(i);
+    bytes += nb;
+  }
+  return groups;
+}
+
+// Gloo collectives run on CPU tensors: a CUDA build without NCCL stages through host memory.
+torch::Tensor flat_cpu(const std::vector<torch::Tensor>& ts, const std::vector<size_t>& idx) {
+  std::vector<torch::Tensor> views;
+  views.reserve(idx.size());
+  for (size_t i : idx) views.push_back(ts[i].detach().reshape(-1));
+  return torch::cat(views).to(torch::kCPU).contiguous();
+}
+
+void unflatten_into(const torch::Tensor& flat, const std::vector<torch::Tensor>& ts,
+                    const std::vector<size_t>& idx) {
+  int64_t off = 0;
+  for (size_t i : idx) {
+    const int64_t n = ts[i].numel();
+    ts[i].detach().copy_(flat.narrow(0, off, n).view(ts[i].sizes()));
+    off += n;
+  }
+}
+
+}  // namespace
+
+void DistOptions::validate() const {
+  auto fail = [&](const std::string& m) { throw DistributedError("distributed setup: " + m); };
+  if (world_size < 1) fail("WORLD_SIZE must be >= 1, got " + std::to_string(world_size));
+  if (rank < 0 || rank >= world_size)
+    fail("RANK " + std::to_string(rank) +
+         " is outside [0, WORLD_SIZE=" + std::to_string(world_size) + ")");
+  if (local_world_size < 1 || local_rank < 0 || local_rank >= local_world_size)
+    fail("LOCAL_RANK " + std::to_string(local_rank) +
+         " is outside [0, LOCAL_WORLD_SIZE=" + std::to_string(local_world_size) + ")");
+  if (master_port < 1 || master_port > 65535)
+    fail("MASTER_PORT must be in 1..65535, got " + std::to_string(master_port));
+  if (master_addr.empty()) fail("MASTER_ADDR is empty");
+  if (!(timeout_s > 0)) fail("the timeout must be positive");
+}
+
+DistOptions dist_options_from_env() {
+  DistOptions o;
+  o.world_size = env_int("WORLD_SIZE", o.world_size);
+  o.rank = env_int("RANK", o.rank);
+  o.local_rank = env_int("LOCAL_RANK", o.rank);
+  // Without LOCAL_WORLD_SIZE every rank is assumed to be on this machine.
+  o.local_world_size = env_int("LOCAL_WORLD_SIZE", o.world_size);
+  if (const char* a = std::getenv("MASTER_ADDR"); a && *a) o.master_addr = a;
+  o.master_port = env_int("MASTER_PORT", o.master_port);
+  return o;
+}
+
+struct Distributed::Impl {
+  c10::intrusive_ptr<c10d::TCPStore> store;
+  c10::intrusive_ptr<c10d::ProcessGroupGloo> pg;
+
+  void run(std::vector<torch::Tensor> t, const c10d::AllreduceOptions& o = {}) {
+    pg->allreduce(t, o)->wait();
+  }
+};
+
+template <class Fn>
+void Distributed::guarded(const char* what, Fn&& fn) {
+  try {
+    fn();
+  } catch (const DistributedError&) {
+    throw;
+  } catch (const std::exception& e) {
+    std::ostringstream m;
+    m << "rank " << opt_.rank << ": peer lost during " << what;
+    if (step_ >= 0) m << " at step " << step_;
+    m << ": " << short_what(e) << " (world size " << opt_.world_size << ", timeout "
+      << opt_.timeout_s << " s)";
+    throw DistributedError(m.str());
+  }
+}
+
+Distributed::Distributed(const DistOptions& options) : opt_(options), impl_(new Impl) {
+  opt_.validate();
+  const auto timeout = millis(opt_.timeout_s);
+  const std::string where = opt_.master_addr + ":" + std::to_string(opt_.master_port);
+  auto fail = [&](const char* stage, const std::exception& e) {
+    return DistributedError("rank " + std::to_string(opt_.rank) + ": cannot rendezvous with " +
+                            std::to_string(opt_.world_size) + " ranks at " + where + " within " +
+                            std::to_string(static_cast<int>(opt_.timeout_s)) + " s (" + stage +
+                            ": " + short_what(e) +
+                            "); are all ranks started with the same MASTER_ADDR, MASTER_PORT "
+                            "and WORLD_SIZE?");
+  };
+  try {
+    // Rank 0 hosts the store and waits for the other world_size - 1 ranks (torchrun's
+    // env:// rendezvous).
+    c10d::TCPStoreOptions so;
+    so.port = static_cast<std::uint16_t>(opt_.master_port);
+    so.isServer = opt_.rank == 0;
+    so.numWorkers = static_cast<std::size_t>(opt_.world_size);
+    so.waitWorkers = true;
+    so.timeout = timeout;
+    impl_->store = c10::make_intrusive<c10d::TCPStore>(opt_.master_addr, so);
+  } catch (const std::exception& e) {
+    throw fail("TCPStore", e);
+  }
+  try {
+    auto go = c10d::ProcessGroupGloo::Options::create(timeout);
+    if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME"); ifname && *ifname)
+      go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForInterface(ifname));
+    else if (is_loopback(opt_.master_addr))
+      go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname("127.0.0.1"));
+    else
+      go->devices.push_back(c10d::ProcessGroupGloo::createDefaultDevice());
+    impl_->pg =
+        c10::make_intrusive<c10d::ProcessGroupGloo>(impl_->store, opt_.rank, opt_.world_size, go);
+  } catch (const std::exception& e) {
+    throw fail("Gloo", e);
+  }
+}
+
+Distributed::~Distributed() = default;
+
+void Distributed::average_gradients(const std::vector<torch::Tensor>& params, double bucket_mb) {
+  if (params.empty()) return;
+  guarded("all-reduce", [&] {
+    // Which gradients exist anywhere (normally the same on every rank: the graph does not depend
+    // on the data; DDP's find_unused_parameters covers the other case).
+    auto defined = torch::empty({static_cast<int64_t>(params.size())}, torch::kFloat32);
+    float* flag = defined.data_ptr<float>();
+    for (size_t i = 0; i < params.size(); ++i) flag[i] = params[i].grad().defined() ? 1.0f : 0.0f;
+    impl_->run({defined});
+    std::vector<torch::Tensor> grads;  // bucket members, reverse order as DDP's buckets
+    for (size_t k = params.size(); k-- > 0;) {
+      if (flag[k] == 0.0f) continue;
+      const auto& p = params[k];
+      if (!p.grad().defined()) p.mutable_grad() = torch::zeros_like(p);
+      grads.push_back(p.grad());
+    }
+    const auto buckets =
+        groups_by_type(grads, static_cast<size_t>(std::max(1.0, bucket_mb * 1024 * 1024)));
+    std::vector<torch::Tensor> flats;
+    std::vector<c10::intrusive_ptr<c10d::Work>> works;
+    for (const auto& b : buckets) {
+      flats.push_back(flat_cpu(grads, b));
+      std::vector<torch::Tensor> one{flats.back()};
+      works.push_back(impl_->pg->allreduce(one));  // SUM; buckets in flight together
+    }
+    for (size_t i = 0; i < buckets.size(); ++i) {
+      works[i]->wait();
+      flats[i].div_(static_cast<double>(opt_.world_size));
+      unflatten_into(flats[i], grads, buckets[i]);
+    }
+  });
+}
+
+void Distributed::broadcast(const std::vector<torch::Tensor>& tensors, int root) {
+  if (tensors.empty()) return;
+  guarded("broadcast", [&] {
+    torch::NoGradGuard ng;
+    for (const auto& g : groups_by_type(tensors, static_cast<size_t>(-1))) {
+      std::vector<torch::Tensor> one{flat_cpu(tensors, g)};
+      c10d::BroadcastOptions o;
+      o.rootRank = root;
+      impl_->pg->broadcast(one, o)->wait();
+      if (opt_.rank != root) unflatten_into(one[0], tensors, g);
+    }
+  });
+}
+
+std::vector<double> Distributed::average(const std::vector<double>& values) {
+  std::vector<double> out(values);
+  if (values.empty()) return out;
+  guarded("all-reduce", [&] {
+    auto t = torch::tensor(values, torch::kFloat64);
+    impl_->run({t});
+    t.div_(static_cast<double>(opt_.world_size));
+    for (size_t i = 0; i < out.size(); ++i) out[i] = t[static_cast<int64_t>(i)].item<double>();
+  });
+  return out;
+}
+
+std::vector<int64_t> Distributed::broadcast_ints(const std::vector<int64_t>& values, int root) {
+  std::vector<int64_t> out(values);
+  if (values.empty()) return out;
+  guarded("broadcast", [&] {
+    std::vector<torch::Tensor> one{torch::tensor(values, torch::kInt64)};
+    c10d::BroadcastOptions o;
+    o.rootRank = root;
+    impl_->pg->broadcast(one, o)->wait();
+    for (size_t i = 0; i < out.size(); ++i)
+      out[i] = one[0][static_cast<int64_t>(i)].item<int64_t>();
+  });
+  return out;
+}
+
+void Distributed::barrier() {
+  guarded("barrier", [&] { impl_->pg->barrier()->wait(); });
+}
+
+}  // namespace defom::train

@@ -1,0 +1,155 @@
+// The hand-written kernels against the ATen computations they replace: the correlation lookups
+// (grid_sample in the reference) with their gradients, and the fused channels-last norm + ReLU.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <cmath>
+
+#include "models/corr.h"
+#include "models/dinov2.h"
+#include "models/extractor.h"
+
+using defom::models::CorrBlock1D;
+
+namespace {
+
+// The reference's CorrBlock1D lookup: grid_sample(align_corners=True) over (B*H*W1, 1, 1, W2).
+torch::Tensor reference_lookup(const std::vector<torch::Tensor>& pyramid, const torch::Tensor& disp,
+                               int radius, const std::vector<double>& scales, bool scale_mode) {
+  const int64_t B = disp.size(0), H = disp.size(2), W1 = disp.size(3);
+  auto coords = torch::arange(W1, disp.options()).view({1, 1, W1}).expand({B, H, W1});
+  coords = coords.reshape({B * H * W1, 1, 1, 1});
+  auto d = disp.reshape({B * H * W1, 1, 1, 1});
+  auto dx = torch::linspace(-radius, radius, 2 * radius + 1, d.options()).view({-1, 1});
+  auto sample = [&](const torch::Tensor& level, const torch::Tensor& x) {
+    const int64_t W = level.size(3);
+    auto xg = 2 * x / static_cast<double>(W - 1) - 1;
+    auto grid = torch::cat({xg, torch::zeros_like(xg)}, -1);
+    return at::grid_sampler(level, grid, 0, 0, true).view({B, H, W1, -1});
+  };
+  std::vector<torch::Tensor> out;
+  if (scale_mode) {
+    for (double s : scales) out.push_back(sample(pyramid[0], dx + coords - s * d));
+  } else {
+    for (size_t i = 0; i < pyramid.size(); ++i)
+      out.push_back(sample(pyramid[i], dx + (coords - d) / std::pow(2.0, i)));
+  }
+  return torch::cat(out, -1).permute({0, 3, 1, 2});
+}
+
+std::vector<torch::Tensor> reference_pyramid(const torch::Tensor& f1, const torch::Tensor& f2,
+                                             int levels) {
+  auto corr = CorrBlock1D::correlation(f1, f2);
+  const int64_t B = corr.size(0), H = corr.size(1), W1 = corr.size(2), W2 = corr.size(3);
+  corr = corr.reshape({B * H * W1, 1, 1, W2});
+  std::vector<torch::Tensor> p{corr};
+  for (int i = 1; i < levels; ++i) p.push_back(torch::avg_pool2d(p.back(), {1, 2}, {1, 2}));
+  return p;
+}
+
+class LookupKernel : public ::testing::TestWithParam<bool> {};
+
+// Forward values and the gradients to both feature maps and to the disparity, including
+// windows that leave the row on either side.
+TEST_P(LookupKernel, MatchesGridSampleForwardAndBackward) {
+  const bool scale_mode = GetParam();
+  torch::manual_seed(3);
+  const int levels = 3, radius = 4, scale_radius = 2;
+  const std::vector<double> scales = {0.125, 0.5, 1.0, 2.0};
+  auto f1 = torch::randn({2, 16, 5, 24}, torch::requires_grad());
+  auto f2 = torch::randn({2, 16, 5, 24}, torch::requires_grad());
+  // Disparities from -6 to 30 px: some windows fall off both ends of a 24-px row.
+  auto disp = (torch::rand({2, 1, 5, 24}) * 36 - 6).requires_grad_();
+
+  CorrBlock1D corr(f1, f2, levels, radius, scales, scale_radius);
+  auto mine = scale_mode ? corr.scale_lookup(disp) : corr.pyramid_lookup(disp);
+  auto ref = reference_lookup(reference_pyramid(f1, f2, levels), disp,
+                              scale_mode ? scale_radius : radius, scales, scale_mode);
+  ASSERT_EQ(mine.sizes(), ref.sizes());
+  EXPECT_TRUE(mine.is_contiguous(torch::MemoryFormat::ChannelsLast));
+  EXPECT_LT((mine - ref).abs().max().item<double>(), 1e-5);
+
+  auto w = torch::randn_like(ref);
+  auto g_mine = torch::autograd::grad({(mine * w).sum()}, {f1, f2, disp});
+  auto g_ref = torch::autograd::grad({(ref * w).sum()}, {f1, f2, disp});
+  for (int i = 0; i < 3; ++i) {
+    const double scale = g_ref[i].abs().max().item<double>();
+    EXPECT_LT((g_mine[i] - g_ref[i]).abs().max().item<double>(), 1e-4 * scale + 1e-6)
+        << "gradient " << i;
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Lookups, LookupKernel, ::testing::Values(false, true),
+                         [](const auto& info) { return info.param ? "Scale" : "Pyramid"; });
+
+struct NormCase {
+  std::string norm;
+  bool relu;
+  torch::ScalarType dtype;
+};
+
+class NormActKernel : public ::testing::TestWithParam<NormCase> {};
+
+TEST_P(NormActKernel, ChannelsLastFastPathMatchesATen) {
+  const auto c = GetParam();
+  torch::manual_seed(5);
+  auto norm = defom::models::make_norm(c.norm, 24);
+  if (auto* bn = norm.ptr()->as<torch::nn::BatchNorm2d>()) {
+    torch::NoGradGuard ng;
+    bn->running_mean.uniform_(-1, 1);
+    bn->running_var.uniform_(0.5, 2);
+    bn->weight.uniform_(0.5, 1.5);
+    bn->bias.uniform_(-0.5, 0.5);
+    bn->eval();
+  }
+  auto x = (torch::randn({2, 24, 9, 13}) * 3 + 1).contiguous(torch::MemoryFormat::ChannelsLast);
+  torch::Tensor expected;
+  {
+    torch::NoGradGuard ng;
+    // From the same (possibly bf16-rounded) input, so only the kernel's own error remains.
+    expected = norm.forward(x.to(c.dtype).to(torch::kFloat32));
+    if (c.relu) expected = torch::relu(expected);
+  }
+  torch::InferenceMode im;
+  auto got = defom::models::norm_act(norm, x.to(c.dtype), c.relu);
+  EXPECT_TRUE(got.is_contiguous(torch::MemoryFormat::ChannelsLast));
+  EXPECT_EQ(got.scalar_type(), c.dtype);
+  // bf16 output rounding: half an ulp, 2^-9 relative.
+  const double tol =
+      c.dtype == torch::kBFloat16 ? std::ldexp(expected.abs().max().item<double>(), -8) : 1e-5;
+  EXPECT_LT((got.to(torch::kFloat32) - expected).abs().max().item<double>(), tol);
+}
+
+INSTANTIATE_TEST_SUITE_P(Norms, NormActKernel,
+                         ::testing::Values(NormCase{"instance", true, torch::kFloat32},
+                                           NormCase{"instance", false, torch::kFloat32},
+                                           NormCase{"batch", true, torch::kFloat32},
+                                           NormCase{"batch", false, torch::kFloat32},
+                                           NormCase{"instance", true, torch::kBFloat16},
+                                           NormCase{"batch", false, torch::kBFloat16}),
+                         [](const auto& info) {
+                           return info.param.norm + (info.param.relu ? "Relu" : "") +
+                                  (info.param.dtype == torch::kBFloat16 ? "Bf16" : "Fp32");
+                         });
+
+}  // namespace
+
+namespace {
+
+// Query blocks (inference at large token counts) give the same attention output as the one-shot
+// product: 1 x 6 heads x 3,500 tokens is a 294 MB attention matrix, over the 256 MB block limit.
+TEST(AttentionBlocks, BlockedRowsMatchOneShotProduct) {
+  torch::manual_seed(7);
+  defom::models::Attention attn(384, 6);
+  auto x = torch::randn({1, 3500, 384});
+  torch::Tensor one_shot, blocked;
+  one_shot = attn->forward(x).detach();  // autograd on: the unblocked path
+  {
+    torch::NoGradGuard ng;
+    blocked = attn->forward(x);
+  }
+  EXPECT_LT((one_shot - blocked).abs().max().item<double>(),
+            1e-5 * one_shot.abs().max().item<double>());
+}
+
+}  // namespace

@@ -1,0 +1,481 @@
+// Distributed data-parallel training (src/train/distributed.h): the loader's DistributedSampler
+// shards, the Gloo collectives in-process, and defom_train end to end with 2 processes on
+// loopback: the weights equal a single-process run with the global batch, rank 0 alone writes
+// files, a killed rank stops the other with an error, and a missing peer times out.
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <torch/torch.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "data/loader.h"
+#include "io/checkpoint.h"
+#include "io/formats.h"
+#include "test_util.h"
+#include "train/distributed.h"
+
+extern char** environ;
+
+using namespace defom;
+namespace fs = std::filesystem;
+namespace tu = defom::testing;
+
+namespace {
+
+// ---- helpers -----------------------------------------------------------------------------------
+
+// A TCP port free right now (bound to port 0 and released).
+int free_port() {
+  const int s = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  a.sin_port = 0;
+  socklen_t len = sizeof(a);
+  if (s < 0 || ::bind(s, reinterpret_cast<sockaddr*>(&a), sizeof(a)) != 0 ||
+      ::getsockname(s, reinterpret_cast<sockaddr*>(&a), &len) != 0) {
+    if (s >= 0) ::close(s);
+    return 29500 + static_cast<int>(::getpid() % 1000);
+  }
+  const int port = ntohs(a.sin_port);
+  ::close(s);
+  return port;
+}
+
+struct Child {
+  pid_t pid = -1;
+  std::string out;  // stdout+stderr file
+};
+
+// Starts `args` with the current environment plus `env`, output to `out`.
+Child spawn(const std::vector<std::string>& args, const std::vector<std::string>& env,
+            const std::string& out) {
+  std::vector<std::string> envs;
+  std::set<std::string> overridden;
+  for (const auto& e : env) overridden.insert(e.substr(0, e.find('=')));
+  for (char** e = environ; *e; ++e) {
+    const std::string s(*e);
+    if (!overridden.count(s.substr(0, s.find('=')))) envs.push_back(s);
+  }
+  envs.insert(envs.end(), env.begin(), env.end());
+  std::vector<char*> argv, envp;
+  for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+  argv.push_back(nullptr);
+  for (const auto& e : envs) envp.push_back(const_cast<char*>(e.c_str()));
+  envp.push_back(nullptr);
+  posix_spawn_file_actions_t fa;
+  posix_spawn_file_actions_init(&fa);
+  posix_spawn_file_actions_addopen(&fa, 1, out.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_adddup2(&fa, 1, 2);
+  Child c;
+  c.out = out;
+  if (posix_spawn(&c.pid, argv[0], &fa, nullptr, argv.data(), envp.data()) != 0) c.pid = -1;
+  posix_spawn_file_actions_destroy(&fa);
+  return c;
+}
+
+// Exit code of the child (128+signal if killed), or -1 if it is still running after timeout_s
+// (it is then killed).
+int wait_for(Child& c, double timeout_s) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  while (true) {
+    int status = 0;
+    const pid_t r = ::waitpid(c.pid, &status, WNOHANG);
+    if (r == c.pid) {
+      c.pid = -1;
+      if (WIFEXITED(status)) return WEXITSTATUS(status);
+      if (WIFSIGNALED(status)) return 128 + WTERMSIG(status);
+      return -2;
+    }
+    if (std::chrono::steady_clock::now() > deadline) {
+      ::kill(c.pid, SIGKILL);
+      ::waitpid(c.pid, &status, 0);
+      c.pid = -1;
+      return -1;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+}
+
+const std::string kTrain = std::string(DEFOM_BINARY_DIR) + "/defom_train";
+
+// A fake Scene Flow tree, clean and final passes with 2 FlyingThings3D TRAIN frames, 1 Monkaa
+// and 1 Driving frame each (8 samples): random texture shifted by a constant disparity (dense,
+// every pixel valid, so every rank's loss averages over as many pixels).
+void sceneflow_tree(const std::string& root) {
+  const int w = 112, h = 80;
+  const std::vector<std::pair<std::string, std::string>> parts = {
+      {"FlyingThings3D", "TRAIN/A/0000"},
+      {"FlyingThings3D", "TRAIN/B/0001"},
+      {"Monkaa", "a_rain_of_stones_x2"},
+      {"Driving", "15mm_focallength/scene_forwards/fast"}};
+  int f = 0;
+  for (const char* pass : {"clean", "final"}) {
+    for (const auto& [sub, rest] : parts) {
+      const std::string img = root + "/" + sub + "/frames_" + pass + "pass/" + rest + "/";
+      const std::string dsp = root + "/" + sub + "/disparity/" + rest + "/";
+      for (const char* side : {"left", "right"}) {
+        fs::create_directories(img + side);
+        fs::create_directories(dsp + side);
+      }
+      const int d = 2 + f % 5;
+      cv::RNG rng(100 + f++);
+      cv::Mat tex(h, w + d, CV_8UC3);
+      rng.fill(tex, cv::RNG::UNIFORM, 0, 255);
+      ASSERT_TRUE(cv::imwrite(img + "left/0006.png", tex(cv::Rect(d, 0, w, h))));
+      ASSERT_TRUE(cv::imwrite(img + "right/0006.png", tex(cv::Rect(0, 0, w, h))));
+      const cv::Mat disp(h, w, CV_32FC1, cv::Scalar(static_cast<float>(d)));
+      io::write_pfm(dsp + "left/0006.pfm", disp);
+      io::write_pfm(dsp + "right/0006.pfm", disp);
+    }
+  }
+}
+
+// The DEFOM baseline variant (no DAv2) at a tiny crop.
+std::string write_config(const tu::TempDir& dir, int num_steps) {
+  const std::string path = dir.file("tiny.yaml");
+  std::ofstream f(path);
+  f << "model:\n"
+       "  use_defom_context: false\n  use_defom_feature: false\n  depth_init: false\n"
+       "  scale_update: false\n"
+       "train:\n"
+       "  batch_size: 2\n  num_steps: "
+    << num_steps
+    << "\n  image_size: [64, 96]\n  train_iters: 3\n  scale_iters: 0\n"
+       "  num_workers: 0\n  save_latest_ckpt_freq: 1\n  save_ckpt_freq: 1000\n  log_freq: 1\n"
+       "  val_freq: 1000\n  dist_timeout_s: 20\n"
+       "eval:\n  scale_iters: 0\n"
+       "data:\n  roots:\n    sceneflow: "
+    << dir.file("SceneFlow") << "\n";
+  return path;
+}
+
+std::vector<std::string> train_args(const std::string& config, const std::string& dir,
+                                    const std::string& name) {
+  return {kTrain,      "--config",
+          config,      "--no-validation",
+          "--threads", "1",
+          "--set",     "train.name=" + name,
+          "--set",     "train.checkpoint_dir=" + dir + "/checkpoints",
+          "--set",     "train.log_dir=" + dir + "/runs"};
+}
+
+std::vector<std::string> rank_env(int rank, int world, int port) {
+  return {"RANK=" + std::to_string(rank),
+          "WORLD_SIZE=" + std::to_string(world),
+          "LOCAL_RANK=" + std::to_string(rank),
+          "LOCAL_WORLD_SIZE=" + std::to_string(world),
+          "MASTER_ADDR=127.0.0.1",
+          "MASTER_PORT=" + std::to_string(port)};
+}
+
+// The records of a train.jsonl with a "loss" (one per logged step).
+std::vector<nlohmann::json> read_jsonl(const std::string& path) {
+  std::vector<nlohmann::json> out;
+  std::ifstream in(path);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    auto j = nlohmann::json::parse(line);
+    if (j.contains("loss")) out.push_back(j);
+  }
+  return out;
+}
+
+size_t count_files(const std::string& dir) {
+  if (!fs::exists(dir)) return 0;
+  size_t n = 0;
+  for (const auto& e : fs::recursive_directory_iterator(dir))
+    if (e.is_regular_file()) ++n;
+  return n;
+}
+
+// In-memory samples whose left image encodes the index (loader sharding).
+class IndexDataset : public data::StereoDataset {
+ public:
+  explicit IndexDataset(size_t n) {
+    for (size_t i = 0; i < n; ++i) {
+      data::SampleFiles f;
+      f.left = "mem/" + std::to_string(i);
+      files_.push_back(f);
+    }
+  }
+  std::string name() const override { return "index"; }
+  bool sparse() const override { return false; }
+  const std::vector<data::SampleFiles>& samples() const override { return files_; }
+  data::StereoSample load(size_t i) const override {
+    data::StereoSample s;
+    s.files = files_.at(i);
+    s.left = cv::Mat(4, 4, CV_32FC3, cv::Scalar::all(static_cast<double>(i)));
+    s.right = s.left.clone();
+    s.disp = cv::Mat(4, 4, CV_32FC1, cv::Scalar(1.0f));
+    return s;
+  }
+
+ private:
+  std::vector<data::SampleFiles> files_;
+};
+
+}  // namespace
+
+// ---- sharding ----------------------------------------------------------------------------------
+
+TEST(Distributed, ShardsFollowDistributedSampler) {
+  // torch: indices += indices[:padding]; indices[rank:total_size:num_replicas].
+  const std::vector<size_t> order = {7, 3, 5, 0, 1};
+  EXPECT_EQ(data::shard_order(order, 0, 2), (std::vector<size_t>{7, 5, 1}));
+  EXPECT_EQ(data::shard_order(order, 1, 2), (std::vector<size_t>{3, 0, 7}));
+  EXPECT_EQ(data::shard_order(order, 2, 3), (std::vector<size_t>{5, 7}));
+  EXPECT_EQ(data::shard_order({4}, 2, 3), (std::vector<size_t>{4}));
+  EXPECT_THROW(data::shard_order(order, 2, 2), std::invalid_argument);
+}
+
+TEST(Distributed, RankBatchesTogetherAreTheSingleProcessBatch) {
+  auto ds = std::make_shared<IndexDataset>(13);
+  data::LoaderOptions single;
+  single.batch_size = 6;
+  single.num_workers = 0;
+  single.augment = false;
+  single.seed = 5;
+  single.num_epochs = 3;
+  data::Loader one(ds, single);
+  std::vector<data::Loader*> ranks;
+  std::vector<std::unique_ptr<data::Loader>> owned;
+  for (int r = 0; r < 3; ++r) {
+    auto o = single;
+    o.batch_size = 2;
+    o.num_replicas = 3;
+    o.rank = r;
+    owned.push_back(std::make_unique<data::Loader>(ds, o));
+  }
+  EXPECT_EQ(one.batches_per_epoch(), 2);        // 13 / 6
+  EXPECT_EQ(owned[0]->batches_per_epoch(), 2);  // ceil(13 / 3) = 5 per rank, / 2
+  for (int k = 0; k < 6; ++k) {
+    auto b = one.next();
+    ASSERT_TRUE(b);
+    std::multiset<size_t> want(b->indices.begin(), b->indices.end()), got;
+    for (auto& l : owned) {
+      auto rb = l->next();
+      ASSERT_TRUE(rb);
+      EXPECT_EQ(rb->epoch, b->epoch);
+      EXPECT_EQ(rb->batch, b->batch);
+      got.insert(rb->indices.begin(), rb->indices.end());
+    }
+    EXPECT_EQ(got, want) << "batch " << k;
+  }
+}
+
+// ---- collectives in one process
+// ------------------------------------------------------------------
+
+TEST(Distributed, GlooAveragesGradientsAndBroadcasts) {
+  const int port = free_port();
+  std::vector<std::string> errors(2);
+  std::vector<std::vector<torch::Tensor>> grads(2), bcast(2);
+  std::vector<std::vector<double>> means(2);
+  auto body = [&](int rank) {
+    try {
+      train::DistOptions o;
+      o.rank = rank;
+      o.world_size = 2;
+      o.master_port = port;
+      o.timeout_s = 20;
+      train::Distributed d(o);
+      // Three parameters; the second has a gradient on rank 1 only, the third on none.
+      std::vector<torch::Tensor> ps = {torch::zeros({3, 4}, torch::requires_grad()),
+                                       torch::zeros({5}, torch::requires_grad()),
+                                       torch::zeros({2}, torch::requires_grad())};
+      ps[0].mutable_grad() = torch::full({3, 4}, rank == 0 ? 1.0 : 3.0);
+      if (rank == 1) ps[1].mutable_grad() = torch::full({5}, 4.0);
+      d.set_step(7);
+      d.average_gradients(ps, /*bucket_mb=*/1e-5);  // tiny buckets: several in flight
+      for (auto& p : ps) grads[rank].push_back(p.grad());
+      std::vector<torch::Tensor> ts = {torch::full({2, 2}, rank + 1.0),
+                                       torch::full({3}, rank + 10, torch::kInt64)};
+      d.broadcast(ts);
+      bcast[rank] = ts;
+      means[rank] = d.average({rank * 2.0, 1.0});
+      d.barrier();
+    } catch (const std::exception& e) {
+      errors[rank] = e.what();
+    }
+  };
+  std::thread t1(body, 1);
+  body(0);
+  t1.join();
+  for (int r = 0; r < 2; ++r) {
+    ASSERT_EQ(errors[r], "") << "rank " << r;
+    EXPECT_TRUE(torch::allclose(grads[r][0], torch::full({3, 4}, 2.0)));
+    ASSERT_TRUE(grads[r][1].defined());
+    EXPECT_TRUE(torch::allclose(grads[r][1], torch::full({5}, 2.0)));
+    EXPECT_FALSE(grads[r][2].defined());
+    EXPECT_TRUE(torch::equal(bcast[r][0], torch::full({2, 2}, 1.0)));
+    EXPECT_TRUE(torch::equal(bcast[r][1], torch::full({3}, 10, torch::kInt64)));
+    EXPECT_EQ(means[r], (std::vector<double>{1.0, 1.0}));
+  }
+}
+
+TEST(Distributed, EnvironmentAndValidation) {
+  ::setenv("WORLD_SIZE", "4", 1);
+  ::setenv("RANK", "2", 1);
+  ::setenv("MASTER_ADDR", "10.0.0.1", 1);
+  ::setenv("MASTER_PORT", "1234", 1);
+  auto o = train::dist_options_from_env();
+  EXPECT_EQ(o.world_size, 4);
+  EXPECT_EQ(o.rank, 2);
+  EXPECT_EQ(o.local_rank, 2);
+  EXPECT_EQ(o.local_world_size, 4);
+  EXPECT_EQ(o.master_addr, "10.0.0.1");
+  EXPECT_EQ(o.master_port, 1234);
+  EXPECT_NO_THROW(o.validate());
+  o.rank = 4;
+  EXPECT_THROW(o.validate(), train::DistributedError);
+  ::setenv("RANK", "x", 1);
+  EXPECT_THROW(train::dist_options_from_env(), train::DistributedError);
+  for (const char* v : {"WORLD_SIZE", "RANK", "MASTER_ADDR", "MASTER_PORT"}) ::unsetenv(v);
+}
+
+// ---- defom_train, two processes
+// ------------------------------------------------------------------
+
+TEST(DistributedTrain, TwoRanksMatchOneProcessWithTheGlobalBatch) {
+  tu::TempDir dir("dist_train");
+  sceneflow_tree(dir.file("SceneFlow"));
+  const std::string config = write_config(dir, 3);
+  const auto t0 = std::chrono::steady_clock::now();
+  // Single process, global batch 2.
+  Child single = spawn(train_args(config, dir.str(), "single"), {}, dir.file("single.log"));
+  ASSERT_GT(single.pid, 0);
+  ASSERT_EQ(wait_for(single, 120), 0) << tu::slurp(dir.file("single.log"));
+  const auto t1 = std::chrono::steady_clock::now();
+  // Two ranks with batch 1 each; rank 1 is given its own output folders, which must stay empty.
+  const int port = free_port();
+  auto a0 = train_args(config, dir.str(), "dist");
+  auto a1 = train_args(config, dir.file("rank1"), "dist");
+  Child r0 = spawn(a0, rank_env(0, 2, port), dir.file("rank0.log"));
+  Child r1 = spawn(a1, rank_env(1, 2, port), dir.file("rank1.log"));
+  ASSERT_GT(r0.pid, 0);
+  ASSERT_GT(r1.pid, 0);
+  const int c0 = wait_for(r0, 120), c1 = wait_for(r1, 60);
+  const std::string log0 = tu::slurp(dir.file("rank0.log"));
+  const std::string log1 = tu::slurp(dir.file("rank1.log"));
+  ASSERT_EQ(c0, 0) << log0;
+  ASSERT_EQ(c1, 0) << log1;
+  const auto t2 = std::chrono::steady_clock::now();
+  std::cerr << "single " << std::chrono::duration<double>(t1 - t0).count() << " s, 2 ranks "
+            << std::chrono::duration<double>(t2 - t1).count() << " s\n";
+  EXPECT_NE(log0.find("2 ranks"), std::string::npos) << log0;
+  EXPECT_EQ(log1, "");                            // rank 0 alone logs
+  EXPECT_EQ(count_files(dir.file("rank1")), 0u);  // and writes files
+  EXPECT_TRUE(fs::exists(dir.file("runs/dist/train.jsonl")));
+
+  // The per-step loss and gradient norm (after the all-reduce) of the global batch.
+  const auto steps_a = read_jsonl(dir.file("runs/single/train.jsonl"));
+  const auto steps_b = read_jsonl(dir.file("runs/dist/train.jsonl"));
+  // Steps 1-3: the training is chaotic enough that later steps drift apart (two single-process
+  // runs differ by 1e-4 relative at step 4).
+  ASSERT_EQ(steps_a.size(), 3u);
+  ASSERT_EQ(steps_b.size(), 3u);
+  for (size_t k = 0; k < steps_a.size(); ++k) {
+    for (const char* key : {"loss", "grad_norm", "epe"}) {
+      const double x = steps_a[k].at(key), y = steps_b[k].at(key);
+      EXPECT_NEAR(x, y, 1e-5 * std::abs(x)) << key << " at step " << k + 1;
+    }
+  }
+  // The weights. AdamW turns gradient elements that are ~0 into ~lr-sized steps of either sign,
+  // so a few elements may differ by up to a step (a few lr): the update as a whole must agree.
+  auto a = io::load_state_dict(dir.file("checkpoints/single/single.pth"));
+  auto b = io::load_state_dict(dir.file("checkpoints/dist/dist.pth"));
+  auto init = io::load_state_dict(dir.file("checkpoints/dist/initial.pth"));
+  ASSERT_EQ(a.size(), b.size());
+  ASSERT_EQ(a.size(), init.size());
+  double max_diff = 0.0, diff2 = 0.0, update2 = 0.0;
+  for (size_t i = 0; i < a.size(); ++i) {
+    ASSERT_EQ(a[i].first, b[i].first);
+    if (!a[i].second.is_floating_point()) {
+      EXPECT_TRUE(torch::equal(a[i].second, b[i].second)) << a[i].first;
+      continue;
+    }
+    const auto d = (a[i].second - b[i].second).to(torch::kFloat64);
+    const auto u = (a[i].second - init[i].second).to(torch::kFloat64);
+    max_diff = std::max(max_diff, d.abs().max().item<double>());
+    diff2 += d.pow(2).sum().item<double>();
+    update2 += u.pow(2).sum().item<double>();
+  }
+  const double rel = std::sqrt(diff2 / update2);
+  std::cerr << "weights: max |single - 2 ranks| " << max_diff << ", |difference| / |update| " << rel
+            << ", |update| " << std::sqrt(update2) << "\n";
+  EXPECT_GT(update2, 1e-4);  // training moved the weights
+  // Measured 1.4e-3 (the per-step losses and norms agree to 1e-7 relative); other samples or a
+  // wrong averaging give differences of the order of the update itself.
+  EXPECT_LT(rel, 1e-2);
+  EXPECT_LT(max_diff, 3 * 2e-4);  // at most a few AdamW steps of lr 2e-4
+}
+
+TEST(DistributedTrain, KillingARankStopsTheOtherWithAnError) {
+  tu::TempDir dir("dist_kill");
+  sceneflow_tree(dir.file("SceneFlow"));
+  const std::string config = write_config(dir, 1000);
+  const int port = free_port();
+  Child r0 =
+      spawn(train_args(config, dir.str(), "kill"), rank_env(0, 2, port), dir.file("rank0.log"));
+  Child r1 =
+      spawn(train_args(config, dir.str(), "kill"), rank_env(1, 2, port), dir.file("rank1.log"));
+  ASSERT_GT(r0.pid, 0);
+  ASSERT_GT(r1.pid, 0);
+  // Wait for a checkpoint (a step done on both ranks), then kill rank 1.
+  const std::string latest = dir.file("checkpoints/kill/latest.pth");
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(90);
+  while (!fs::exists(latest) && std::chrono::steady_clock::now() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_TRUE(fs::exists(latest)) << tu::slurp(dir.file("rank0.log"));
+  ::kill(r1.pid, SIGKILL);
+  EXPECT_EQ(wait_for(r1, 10), 128 + SIGKILL);
+  const auto killed = std::chrono::steady_clock::now();
+  const int code = wait_for(r0, 30);
+  const double took =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - killed).count();
+  const std::string log0 = tu::slurp(dir.file("rank0.log"));
+  EXPECT_NE(code, 0) << log0;
+  EXPECT_NE(code, -1) << "rank 0 still running 30 s after rank 1 died:\n" << log0;
+  EXPECT_NE(log0.find("rank 0: peer lost during"), std::string::npos) << log0;
+  EXPECT_NE(log0.find("latest.pth"), std::string::npos) << log0;
+  std::cerr << "rank 0 stopped " << took << " s after rank 1 was killed\n";
+  // The last good checkpoint is intact.
+  EXPECT_NO_THROW(io::load_state_dict(latest));
+  EXPECT_NO_THROW(io::load_pickle_file(latest));
+}
+
+TEST(DistributedTrain, AMissingPeerTimesOut) {
+  tu::TempDir dir("dist_alone");
+  sceneflow_tree(dir.file("SceneFlow"));
+  const std::string config = write_config(dir, 5);
+  auto args = train_args(config, dir.str(), "alone");
+  args.insert(args.end(), {"--set", "train.dist_timeout_s=3"});
+  const auto t0 = std::chrono::steady_clock::now();
+  Child r0 = spawn(args, rank_env(0, 2, free_port()), dir.file("rank0.log"));
+  ASSERT_GT(r0.pid, 0);
+  const int code = wait_for(r0, 30);
+  const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const std::string log0 = tu::slurp(dir.file("rank0.log"));
+  EXPECT_NE(code, 0) << log0;
+  EXPECT_NE(code, -1) << log0;
+  EXPECT_NE(log0.find("rank 0: cannot rendezvous with 2 ranks"), std::string::npos) << log0;
+  EXPECT_LT(took, 20.0);
+  EXPECT_EQ(count_files(dir.file("checkpoints")), 0u);
+}
