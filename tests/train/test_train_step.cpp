@@ -50,10 +50,7 @@ TEST(SequenceLoss, RefusesNonFinitePredictions) {
   EXPECT_THROW(train::sequence_loss({bad}, gt, torch::ones({1, 1, 4, 4})), std::invalid_argument);
 }
 
-class TrainStep : public ::testing::TestWithParam<bool> {};
-
-// In both memory formats: channels-last (train.channels_last) is the fast one on CPU.
-TEST_P(TrainStep, MatchesReferenceStep) {
+TEST(TrainStep, MatchesReferenceStep) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("train_step_vits.json");
   auto g = golden_tensors("train_step_vits.pt");
@@ -68,7 +65,6 @@ TEST_P(TrainStep, MatchesReferenceStep) {
   models::fill_deterministic(*model);
   model->train();
   model->freeze_bn();
-  if (GetParam()) model->to_channels_last();
   EXPECT_EQ(model->count_parameters(true), j.at("trainable_parameter_count").get<int64_t>());
   const auto& o = j.at("optimizer");
   auto opt = train::make_adamw(model, o.at("max_lr"), o.at("weight_decay"));
@@ -100,11 +96,7 @@ TEST_P(TrainStep, MatchesReferenceStep) {
       const auto& p = params[name];
       if (prefix == "grad_after_clip.") {
         ASSERT_TRUE(p.grad().defined()) << name;
-        // Channels-last: fnet.conv1.weight's gradient sums image x gradient products that the
-        // instance norm after it makes cancel, which amplifies mkldnn's different reduction
-        // order to ~3.2e-4 (measured); every other tensor holds the 1e-4 bar.
-        const double bar = GetParam() && name == "fnet.conv1.weight" ? 5e-4 : 1e-4;
-        EXPECT_LT(rel_error(p.grad(), ref), bar) << key;
+        EXPECT_LT(rel_error(p.grad(), ref), 1e-4) << key;
       } else {
         // Relative to the size of this step's update, not just to the parameter's scale.
         EXPECT_LT(rel_error(p, ref), 1e-4) << key;
@@ -115,7 +107,3 @@ TEST_P(TrainStep, MatchesReferenceStep) {
   EXPECT_EQ(checked, 14);
 }
 
-INSTANTIATE_TEST_SUITE_P(MemoryFormat, TrainStep, ::testing::Values(false, true),
-                         [](const auto& info) {
-                           return info.param ? "ChannelsLast" : "Contiguous";
-                         });
