@@ -24,6 +24,10 @@ find_package(yaml-cpp REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(nlohmann_json REQUIRED)
 find_package(Threads REQUIRED)
+# Our own kernels (correlation lookups, fused norm+ReLU) use at::parallel_for, an inline
+# template that runs serially unless the calling code is compiled with OpenMP (LibTorch's
+# ParallelOpenMP.h): with it they share LibTorch's libgomp thread pool.
+find_package(OpenMP REQUIRED COMPONENTS CXX)
 
 # Warnings for our own code only (LibTorch headers are included as SYSTEM).
 set(DEFOM_WARNINGS -Wall -Wextra)
@@ -54,7 +58,7 @@ target_include_directories(defomlib_io SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
 target_link_libraries(defomlib_io PUBLIC defomlib_base ${TORCH_LIBRARIES})
 
 defom_library(defomlib_models models/*.cpp)
-target_link_libraries(defomlib_models PUBLIC defomlib_io)
+target_link_libraries(defomlib_models PUBLIC defomlib_io OpenMP::OpenMP_CXX)
 
 defom_library(defomlib_data data/*.cpp)
 target_link_libraries(defomlib_data PUBLIC defomlib_models)

@@ -36,6 +36,7 @@ class CorrBlock1D {
   int64_t batch_, h_, w1_;
   std::vector<torch::Tensor> pyramid_;  // (B*H*W1, W2/2^l)
   torch::Tensor coords_;                // (B*H*W1,) x coordinate of each pixel
+  torch::Tensor scales_;                // (1, S) scale_list
 };
 
 }  // namespace defom::models

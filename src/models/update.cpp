@@ -49,14 +49,18 @@ torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<tor
   auto z = zr.narrow(1, 0, hd), r = zr.narrow(1, hd, hd);
   // q's input is [r*h, x]: overwrite the h part of hx (no second concatenation).
   if (inplace) {
-    hx.narrow(1, 0, hd).copy_(r * h);
+    auto rh = hx.narrow(1, 0, hd);
+    at::mul_out(rh, r, h);
   } else {
     hx = cat_channels({r * h, hx.narrow(1, hd, hx.size(1) - hd)}, fmt);
   }
   auto q = convq(hx);
   q = inplace ? q.add_(c[1]).tanh_() : torch::tanh(q + c[1]);
-  // (1 - z) * h + z * q as one pass.
-  return torch::lerp(h, q, z);
+  // (1 - z) * h + z * q as one pass, written in q's (working) layout: with z a channel slice
+  // TensorIterator could otherwise pick NCHW and the next concatenation would reorder h.
+  if (!inplace) return torch::lerp(h, q, z);
+  auto out = torch::empty_like(q);
+  return at::lerp_out(out, h, q, z);
 }
 
 BasicMotionEncoderImpl::BasicMotionEncoderImpl(int64_t cor_planes) {

@@ -79,6 +79,26 @@ TEST_P(LookupKernel, MatchesGridSampleForwardAndBackward) {
   }
 }
 
+// Windows far outside the row, or at a non-finite disparity (a diverged estimate), read zeros
+// instead of indexing with an undefined integer conversion.
+TEST(LookupKernel, FarAndNonFiniteCentersReadZeros) {
+  torch::manual_seed(4);
+  auto f1 = torch::randn({1, 8, 2, 16}), f2 = torch::randn({1, 8, 2, 16});
+  CorrBlock1D corr(f1, f2, 2, 3, {0.5, 1.0}, 1);
+  auto disp = torch::rand({1, 1, 2, 16}) * 10;
+  const float bad[] = {std::nanf(""), INFINITY, -INFINITY, 1e30f, -1e30f, 1e9f};
+  for (int i = 0; i < 6; ++i) disp[0][0][i / 3][i % 3 * 5] = bad[i];
+  for (bool scale : {false, true}) {
+    auto out = scale ? corr.scale_lookup(disp) : corr.pyramid_lookup(disp);
+    for (int i = 0; i < 6; ++i) {
+      auto px = out.select(0, 0).select(1, i / 3).select(1, i % 3 * 5);
+      EXPECT_EQ(px.abs().max().item<float>(), 0.f) << (scale ? "scale " : "pyramid ") << bad[i];
+    }
+    // The other pixels are untouched by their neighbours' bad values.
+    EXPECT_TRUE(torch::isfinite(out).all().item<bool>());
+  }
+}
+
 INSTANTIATE_TEST_SUITE_P(Lookups, LookupKernel, ::testing::Values(false, true),
                          [](const auto& info) { return info.param ? "Scale" : "Pyramid"; });
 
