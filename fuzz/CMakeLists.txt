@@ -14,17 +14,11 @@ set(DEFOM_FUZZ_SANITIZERS "address,undefined" CACHE STRING "sanitizers for the f
 set(DEFOM_FUZZ_FLAGS -fsanitize=${DEFOM_FUZZ_SANITIZERS} -fno-sanitize-recover=all
                      -fno-omit-frame-pointer -g)
 
-# Our sources, instrumented. One static library per layer, like the main build.
+# Our sources, instrumented: the main build's defom_library with the fuzzing flags added. One
+# static library per layer, like the main build.
 function(defom_fuzz_library name)
-  set(srcs)
-  foreach(pattern ${ARGN})
-    file(GLOB found CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/${pattern})
-    list(APPEND srcs ${found})
-  endforeach()
-  add_library(${name} STATIC ${srcs} ${CMAKE_SOURCE_DIR}/src/util/empty.cpp)
-  target_include_directories(${name} PUBLIC ${CMAKE_SOURCE_DIR}/src)
-  target_compile_options(${name} PRIVATE ${DEFOM_WARNINGS} -fsanitize=fuzzer-no-link
-                                         ${DEFOM_FUZZ_FLAGS})
+  defom_library(${name} ${ARGN})
+  target_compile_options(${name} PRIVATE -fsanitize=fuzzer-no-link ${DEFOM_FUZZ_FLAGS})
 endfunction()
 
 defom_fuzz_library(defomfuzz_base util/*.cpp io/config*.cpp io/formats*.cpp)

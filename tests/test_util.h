@@ -1,9 +1,11 @@
-// Small torch-free helpers shared by the tests: a unique scratch directory and whole-file reads.
+// Small torch-free helpers shared by the tests: a unique scratch directory, whole-file reads,
+// CRC-32.
 #pragma once
 
 #include <unistd.h>
 
 #include <atomic>
+#include <cstdint>
 #include <filesystem>
 #include <fstream>
 #include <random>
@@ -47,6 +49,16 @@ inline std::string slurp(const std::string& path) {
   std::ostringstream ss;
   ss << in.rdbuf();
   return ss.str();
+}
+
+// CRC-32 (zip, PNG): for hand-built hostile files whose checksums must still be right.
+inline uint32_t crc32(const std::string& s) {
+  uint32_t c = 0xffffffffu;
+  for (unsigned char b : s) {
+    c ^= b;
+    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+  }
+  return ~c;
 }
 
 }  // namespace defom::testing

@@ -20,14 +20,7 @@ using defom::io::CheckpointError;
 
 namespace {
 
-uint32_t crc32(const std::string& s) {
-  uint32_t c = 0xffffffffu;
-  for (unsigned char b : s) {
-    c ^= b;
-    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
-  }
-  return ~c;
-}
+using defom::testing::crc32;
 
 void put(std::string& out, uint64_t v, int n) {
   for (int i = 0; i < n; ++i) out += static_cast<char>((v >> (8 * i)) & 0xff);
@@ -259,32 +252,35 @@ TEST_F(HostileZip, CentralDirectoryOutOfRange) {
   expect_refused(z.build(), "multi-disk");
 }
 
+// Moves the end record of `f` behind a zip64 end record (claiming a `cd_size`-byte central
+// directory) and its locator, which points `locator_delta` bytes past the record's real offset.
+static void insert_zip64_end(std::string& f, uint64_t cd_size, uint64_t locator_delta) {
+  const size_t eocd = f.size() - 22;
+  const std::string end = f.substr(eocd);
+  f.resize(eocd);
+  const uint64_t rec_pos = f.size();
+  put(f, 0x06064b50, 4);
+  put(f, 44, 8);  // size of the rest of the record
+  put(f, 45, 2);  // versions
+  put(f, 45, 2);
+  put(f, 0, 8);  // disks
+  put(f, 2, 8);  // entries on this disk, in total
+  put(f, 2, 8);
+  put(f, cd_size, 8);
+  put(f, 0, 8);  // central directory offset
+  put(f, 0x07064b50, 4);
+  put(f, 0, 4);
+  put(f, rec_pos + locator_delta, 8);
+  put(f, 1, 4);
+  f += end;
+}
+
 TEST_F(HostileZip, FortyGigabyteCentralDirectoryThroughZip64) {
   // The end record defers to a zip64 end record that claims a 40 GB central directory.
   auto zip64 = [](uint64_t record_pos_delta, uint64_t cd_size) {
     ZipBuilder z = torch_zip();
     z.patch_end = [=](std::string& f) {
-      const size_t eocd = f.size() - 22;
-      const std::string end = f.substr(eocd);
-      f.resize(eocd);
-      const uint64_t rec_pos = f.size();
-      std::string r;
-      put(r, 0x06064b50, 4);
-      put(r, 44, 8);
-      put(r, 45, 2);
-      put(r, 45, 2);
-      put(r, 0, 4);
-      put(r, 0, 4);
-      put(r, 2, 8);
-      put(r, 2, 8);
-      put(r, cd_size, 8);
-      put(r, 0, 8);
-      f += r;
-      put(f, 0x07064b50, 4);
-      put(f, 0, 4);
-      put(f, rec_pos + record_pos_delta, 8);
-      put(f, 1, 4);
-      f += end;
+      insert_zip64_end(f, cd_size, record_pos_delta);
       set(f, f.size() - 22 + 12, 0xffffffff, 4);  // cd size: see the zip64 record
     };
     return z.build();
@@ -297,30 +293,10 @@ TEST_F(HostileZip, FortyGigabyteCentralDirectoryThroughZip64) {
 TEST_F(HostileZip, Zip64RecordIsCheckedEvenWhenThe32BitFieldsLookFine) {
   // A complete, valid 32-bit end record, plus a zip64 locator and end record in front of it
   // describing another directory: miniz (LibTorch's reader) uses the zip64 one, so that is the
-  // one that must be checked (found by fuzz/fuzz_checkpoint_zip). Here it claims 40 GB.
+  // one that must be checked (found by fuzz/fuzz_checkpoint_zip). Here it claims 40 GB; the
+  // 32-bit fields are not saturated and point at the real directory.
   ZipBuilder z = torch_zip();
-  z.patch_end = [](std::string& f) {
-    const size_t eocd = f.size() - 22;
-    const std::string end = f.substr(eocd);
-    f.resize(eocd);
-    const uint64_t rec_pos = f.size();
-    std::string r;
-    put(r, 0x06064b50, 4);
-    put(r, 44, 8);
-    put(r, 45, 2);
-    put(r, 45, 2);
-    put(r, 0, 8);  // disks
-    put(r, 2, 8);
-    put(r, 2, 8);
-    put(r, 40'000'000'000ULL, 8);  // central directory size
-    put(r, 0, 8);
-    f += r;
-    put(f, 0x07064b50, 4);
-    put(f, 0, 4);
-    put(f, rec_pos, 8);
-    put(f, 1, 4);
-    f += end;  // the 32-bit fields are not saturated and point at the real directory
-  };
+  z.patch_end = [](std::string& f) { insert_zip64_end(f, 40'000'000'000ULL, 0); };
   expect_refused(z.build(), "central directory lies outside the file");
 }
 

@@ -172,4 +172,40 @@ TEST(AttentionBlocks, BlockedRowsMatchOneShotProduct) {
             1e-5 * one_shot.abs().max().item<double>());
 }
 
+// The attention softmax kernel against ATen's, on row lengths around the 16-lane vector width
+// and the 544x960 token count, in fp32 and bf16, and on rows with infinite or NaN scores.
+TEST(AttentionSoftmax, MatchesATen) {
+  torch::manual_seed(8);
+  torch::NoGradGuard ng;
+  for (int64_t n : {1, 5, 16, 17, 40, 2041}) {
+    auto x = torch::randn({3, 7, n}) * 8;
+    auto expected = torch::softmax(x, -1);
+    auto got = x.clone();
+    defom::models::softmax_lastdim_(got);
+    EXPECT_LT((got - expected).abs().max().item<double>(), 1e-6) << "fp32, n = " << n;
+
+    auto xb = x.to(torch::kBFloat16);
+    auto expected_b = torch::softmax(xb.to(torch::kFloat32), -1);
+    auto gotb = xb.clone();
+    defom::models::softmax_lastdim_(gotb);
+    ASSERT_EQ(gotb.scalar_type(), torch::kBFloat16);
+    // One rounding to bf16: at most half an ulp, 2^-9 relative, plus the float error.
+    auto err = (gotb.to(torch::kFloat32) - expected_b).abs();
+    EXPECT_TRUE((err <= expected_b * std::ldexp(1.0, -8) + 1e-7).all().item<bool>())
+        << "bf16, n = " << n;
+  }
+  // Rows: a NaN, a +inf, some -inf, all -inf, one large score, ordinary.
+  auto x = torch::randn({6, 20});
+  x[0][3] = NAN;
+  x[1][19] = INFINITY;
+  x[2][0] = -INFINITY;
+  x[2][17] = -INFINITY;
+  x[3].fill_(-INFINITY);
+  x[4][5] = 1e30;
+  auto expected = torch::softmax(x, -1);
+  auto got = x.clone();
+  defom::models::softmax_lastdim_(got);
+  EXPECT_TRUE(torch::allclose(got, expected, 1e-6, 1e-7, /*equal_nan=*/true)) << got - expected;
+}
+
 }  // namespace
