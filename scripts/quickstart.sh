@@ -4,7 +4,7 @@
 #   2. defom_train   configs/quickstart.yaml: the paper's baseline variant, ~10 minutes on 2 cores
 #   3. defom_demo    untrained vs trained on the synthetic TEST split and on opencv-doc's Aloe pair
 #                    (quarter resolution) beside OpenCV's StereoSGBM; PNGs in results/quickstart/
-#   4. defom_eval    the same synthetic numbers through the evaluation binary
+#   4. defom_eval    both checkpoints on the synthetic TEST split: the table's numbers again
 # Usage: scripts/quickstart.sh [--full]   (--full: the full DEFOM model; needs
 #        checkpoints/depth_anything_v2_vits.pth). Re-running resumes or skips finished steps.
 set -euo pipefail
@@ -44,7 +44,12 @@ echo "== untrained vs trained"
 $BIN/defom_demo --config "$CONFIG" --set data.roots.sceneflow="$DATA" \
   --ckpt "$CK/initial.pth" --name untrained --ckpt "$CK/$RUN.pth" --name trained --out "$OUT"
 
-echo "== the trained checkpoint through defom_eval (same synthetic numbers)"
-$BIN/defom_eval --config "$CONFIG" --set data.roots.sceneflow="$DATA" --ckpt "$CK/$RUN.pth" \
-  --dataset things --json "$OUT/eval_trained.json" | tail -n 4
+echo "== both checkpoints through defom_eval (the same synthetic numbers as the table above)"
+for NAME in untrained trained; do
+  W="$CK/$RUN.pth"
+  [ "$NAME" = untrained ] && W="$CK/initial.pth"
+  echo "-- $NAME ($W)"
+  $BIN/defom_eval --config "$CONFIG" --set data.roots.sceneflow="$DATA" --ckpt "$W" \
+    --dataset things --json "$OUT/eval_$NAME.json" | grep -E '^(Validation|\|)'
+done
 echo "quickstart: done. Pictures: $OUT/aloeL_*.png"

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "eval/metrics.h"
+#include "eval_test_util.h"
 #include "io/formats.h"
 #include "test_util.h"
 
@@ -18,14 +19,9 @@ using namespace defom::eval;
 
 namespace {
 
-constexpr float kInf = std::numeric_limits<float>::infinity();
-constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
-
-cv::Mat row(const std::vector<float>& v) {
-  cv::Mat m(1, static_cast<int>(v.size()), CV_32FC1);
-  for (std::size_t i = 0; i < v.size(); ++i) m.at<float>(0, static_cast<int>(i)) = v[i];
-  return m;
-}
+using defom::testing::kInf;
+using defom::testing::kNaN;
+using defom::testing::row;
 
 // gt + err, both 1-row maps (values exactly representable).
 ImageMetrics eval_errors(const std::vector<float>& errs, const Protocol& p, float gt = 10.f,

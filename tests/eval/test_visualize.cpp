@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "eval/visualize.h"
+#include "eval_test_util.h"
 #include "test_util.h"
 
 namespace fs = std::filesystem;
@@ -17,14 +18,9 @@ using namespace defom::eval;
 
 namespace {
 
-constexpr float kInf = std::numeric_limits<float>::infinity();
-constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
-
-cv::Mat row(const std::vector<float>& v) {
-  cv::Mat m(1, static_cast<int>(v.size()), CV_32FC1);
-  for (std::size_t i = 0; i < v.size(); ++i) m.at<float>(0, static_cast<int>(i)) = v[i];
-  return m;
-}
+using defom::testing::kInf;
+using defom::testing::kNaN;
+using defom::testing::row;
 
 cv::Vec3b px(const cv::Mat& m, int x, int y = 0) { return m.at<cv::Vec3b>(y, x); }
 
