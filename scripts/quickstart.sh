@@ -5,19 +5,28 @@
 #   3. defom_demo    untrained vs trained on the synthetic TEST split and on opencv-doc's Aloe pair
 #                    (quarter resolution) beside OpenCV's StereoSGBM; PNGs in results/quickstart/
 #   4. defom_eval    both checkpoints on the synthetic TEST split: the table's numbers again
-# Usage: scripts/quickstart.sh [--full]   (--full: the full DEFOM model; needs
-#        checkpoints/depth_anything_v2_vits.pth). Re-running resumes or skips finished steps.
+# Usage: scripts/quickstart.sh [--full] [--steps N]
+#   --full     the full DEFOM model; needs checkpoints/depth_anything_v2_vits.pth
+#   --steps N  train N steps instead of the config's 800 (a slower machine, a quick look)
+# Re-running resumes or skips finished steps.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CONFIG=configs/quickstart.yaml
 RUN=quickstart
-if [ "${1:-}" = "--full" ]; then
-  CONFIG=configs/quickstart_full.yaml
-  RUN=quickstart_full
-  if [ ! -f checkpoints/depth_anything_v2_vits.pth ]; then
-    echo "quickstart: --full needs checkpoints/depth_anything_v2_vits.pth (Depth Anything V2 ViT-S weights)" >&2
-    exit 1
-  fi
+STEPS=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --full) CONFIG=configs/quickstart_full.yaml; RUN=quickstart_full ;;
+    --steps)
+      [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "quickstart: --steps needs a positive number" >&2; exit 2; }
+      STEPS=(--set train.num_steps="$2"); shift ;;
+    *) echo "quickstart: unknown argument '$1' (usage: scripts/quickstart.sh [--full] [--steps N])" >&2; exit 2 ;;
+  esac
+  shift
+done
+if [ "$RUN" = quickstart_full ] && [ ! -f checkpoints/depth_anything_v2_vits.pth ]; then
+  echo "quickstart: --full needs checkpoints/depth_anything_v2_vits.pth (Depth Anything V2 ViT-S weights)" >&2
+  exit 1
 fi
 bash scripts/setup.sh
 bash scripts/build.sh
@@ -37,7 +46,7 @@ if [ ! -f "$CK/$RUN.pth" ]; then
   RESUME=""
   [ -f "$CK/latest.pth" ] && RESUME="--resume"
   echo "== training ($CONFIG)"
-  $BIN/defom_train --config "$CONFIG" --set data.roots.sceneflow="$DATA" --no-validation $RESUME
+  $BIN/defom_train --config "$CONFIG" --set data.roots.sceneflow="$DATA" "${STEPS[@]}" --no-validation $RESUME
 fi
 
 echo "== untrained vs trained"
