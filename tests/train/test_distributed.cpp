@@ -387,14 +387,17 @@ TEST(DistributedTrain, TwoRanksMatchOneProcessWithTheGlobalBatch) {
   // The per-step loss and gradient norm (after the all-reduce) of the global batch.
   const auto steps_a = read_jsonl(dir.file("runs/single/train.jsonl"));
   const auto steps_b = read_jsonl(dir.file("runs/dist/train.jsonl"));
-  // Steps 1-3: the training is chaotic enough that later steps drift apart (two single-process
-  // runs differ by 1e-4 relative at step 4).
+  // Steps 1 and 2 differ only by the order of float sums (measured: <= 9e-7 relative). From
+  // step 3 on AdamW has turned gradient elements that are ~0 into lr-sized steps of either sign
+  // (see the weights below), so the losses drift: 1.1e-5 relative at step 3 here, and two
+  // single-process runs differ by 1e-4 at step 4.
   ASSERT_EQ(steps_a.size(), 3u);
   ASSERT_EQ(steps_b.size(), 3u);
   for (size_t k = 0; k < steps_a.size(); ++k) {
+    const double tol = k < 2 ? 3e-6 : 1e-4;
     for (const char* key : {"loss", "grad_norm", "epe"}) {
       const double x = steps_a[k].at(key), y = steps_b[k].at(key);
-      EXPECT_NEAR(x, y, 1e-5 * std::abs(x)) << key << " at step " << k + 1;
+      EXPECT_NEAR(x, y, tol * std::abs(x)) << key << " at step " << k + 1;
     }
   }
   // The weights. AdamW turns gradient elements that are ~0 into ~lr-sized steps of either sign,
