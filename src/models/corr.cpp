@@ -39,6 +39,10 @@ inline Window window_at(float x, int64_t W, int64_t K) {
 
 inline void lerp_window(const float* row, int64_t W, float x, int64_t K, float* out) {
   const Window w = window_at(x, W, K);
+  if (w.empty) {
+    std::fill(out, out + K, 0.f);
+    return;
+  }
   if (w.inside) {
     const float* r = row + w.x0;
     for (int64_t k = 0; k < K; ++k) out[k] = w.w0 * r[k] + w.w1 * r[k + 1];
@@ -47,8 +51,8 @@ inline void lerp_window(const float* row, int64_t W, float x, int64_t K, float* 
   for (int64_t k = 0; k < K; ++k) {
     const int64_t i = w.x0 + k;
     float v = 0.f;
-    if (!w.empty && i >= 0 && i < W) v += w.w0 * row[i];
-    if (!w.empty && i + 1 >= 0 && i + 1 < W) v += w.w1 * row[i + 1];
+    if (i >= 0 && i < W) v += w.w0 * row[i];
+    if (i + 1 >= 0 && i + 1 < W) v += w.w1 * row[i + 1];
     out[k] = v;
   }
 }

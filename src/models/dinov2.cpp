@@ -185,6 +185,9 @@ torch::Tensor AttentionImpl::forward(const torch::Tensor& x) {
   torch::Tensor out;
   if (torch::GradMode::is_enabled()) {
     out = torch::matmul(torch::matmul(q, kt).softmax(-1), v);
+  } else if (rows >= N) {  // one block: no output buffer to copy into
+    auto attn = torch::matmul(q, kt);
+    out = torch::matmul(softmax_lastdim_(attn), v);
   } else {
     out = torch::empty({B, num_heads, N, C / num_heads}, v.options());
     for (int64_t i0 = 0; i0 < N; i0 += rows) {
