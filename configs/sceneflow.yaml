@@ -40,7 +40,11 @@ train:
   do_flip: v                    # the reference's train_stereo.py default (--do_flip v)
   noyjitter: false
   clip_grad_norm: 1.0
-  freeze_bn: true
+  # BatchNorm trains, SyncBatchNorm over the ranks of a distributed run: the authors' runs
+  # (torch.distributed.launch converts it and never calls freeze_bn()). `frozen` keeps the
+  # running statistics (tiny fine-tuning batches); `until_validation` is the reference's
+  # single-process behaviour (trains until the first validation at val_freq, frozen after).
+  bn_mode: train
   seed: 1234
 eval:
   valid_iters: 32

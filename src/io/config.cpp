@@ -80,7 +80,7 @@ const std::vector<Field>& fields() {
       DEFOM_FIELD(train, do_flip),
       DEFOM_FIELD(train, noyjitter),
       DEFOM_FIELD(train, clip_grad_norm),
-      DEFOM_FIELD(train, freeze_bn),
+      DEFOM_FIELD(train, bn_mode),
       DEFOM_FIELD(train, channels_last),
       DEFOM_FIELD(train, seed),
       DEFOM_FIELD(train, num_workers),
@@ -162,11 +162,24 @@ std::string did_you_mean(const std::string& word, const std::vector<std::string>
   return best.empty() ? std::string() : " (did you mean '" + best + "'?)";
 }
 
+// Keys of earlier versions: an unknown-key error says what replaced them.
+std::string renamed_hint(const std::string& key) {
+  if (key == "train.freeze_bn")
+    return " (train.freeze_bn was replaced by train.bn_mode: true is 'frozen', false is 'train';"
+           " see configs/sceneflow.yaml)";
+  return std::string();
+}
+
 // Candidate full keys for an unknown key: every field, as section.name.
 std::vector<std::string> key_candidates() {
   std::vector<std::string> keys;
   for (const Field& f : fields()) keys.push_back(f.key());
   return keys;
+}
+
+std::string unknown_key_hint(const std::string& key) {
+  const std::string renamed = renamed_hint(key);
+  return renamed.empty() ? did_you_mean(key, key_candidates()) : renamed;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -441,7 +454,7 @@ void apply_document(Config& cfg, const YAML::Node& root, const Source& src) {
       const Field* field = find_field(section, name);
       if (!field)
         fail(where(src, entry.first.Mark()) + ": unknown key '" + key + "'" +
-             did_you_mean(key, key_candidates()));
+             unknown_key_hint(key));
       set_field(cfg, *field, entry.second, src, mark_of(entry.second, entry.first));
     }
   }
@@ -548,7 +561,7 @@ void apply_override_impl(Config& cfg, const std::string& assignment,
     return;
   }
   const Field* field = find_field(parts[0], parts[1]);
-  if (!field) fail(shown + ": unknown key '" + key + "'" + did_you_mean(key, key_candidates()));
+  if (!field) fail(shown + ": unknown key '" + key + "'" + unknown_key_hint(key));
   if (parts.size() > 2)
     fail(shown + ": '" + field->key() + "' has no sub-keys; set it as a whole (e.g. " +
          field->key() + "=[...])");
@@ -820,6 +833,8 @@ std::vector<Problem> check(const Config& cfg) {
   }
   c.one_of<std::string>("train.do_flip", t.do_flip, {"", "h", "v"}, "must be \"\" (off), h or v");
   c.positive("train.clip_grad_norm", t.clip_grad_norm);
+  c.one_of<std::string>("train.bn_mode", t.bn_mode, {"train", "frozen", "until_validation"},
+                        "must be train, frozen or until_validation");
   c.at_least("train.num_workers", t.num_workers, 0);
   {
     const std::string& dev = t.device;

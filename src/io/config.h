@@ -54,7 +54,14 @@ struct TrainConfig {
   bool noyjitter = false;
   // Optimisation details.
   double clip_grad_norm = 1.0;
-  bool freeze_bn = true;
+  // BatchNorm of the context encoder in training (../shared/REFERENCE.md, Training recipe):
+  //   train             trains throughout; SyncBatchNorm over the ranks of a distributed run
+  //                     (the authors' runs, which produced the paper's checkpoints)
+  //   frozen            eval mode from step 0: running statistics kept (freeze_bn()'s intent;
+  //                     for fine-tuning on tiny batches)
+  //   until_validation  trains until the first validation (step val_freq), frozen after: what
+  //                     the reference's single-process train_stereo.py does
+  std::string bn_mode = "train";
   // Channels-last convolutions in training: several times faster on CPU; gradients then agree
   // with the reference's to ~1e-3 relative instead of 1e-4 (summation order), so off by default.
   bool channels_last = false;

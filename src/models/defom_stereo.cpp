@@ -247,7 +247,13 @@ void DEFOMStereoImpl::to_channels_last() {
 
 void DEFOMStereoImpl::freeze_bn() {
   for (auto& m : modules(/*include_self=*/false)) {
-    if (m->as<nn::BatchNorm2d>()) m->eval();
+    if (m->as<SyncBatchNorm2d>()) m->eval();
+  }
+}
+
+void DEFOMStereoImpl::set_batch_norm_group(const std::shared_ptr<BatchNormGroup>& group) {
+  for (auto& m : modules(/*include_self=*/false)) {
+    if (auto* bn = m->as<SyncBatchNorm2d>()) bn->group = group;
   }
 }
 

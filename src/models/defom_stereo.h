@@ -11,6 +11,7 @@
 #include "io/config.h"
 #include "models/corr.h"
 #include "models/extractor.h"
+#include "models/sync_batchnorm.h"
 #include "models/update.h"
 
 namespace defom::models {
@@ -43,8 +44,13 @@ struct DEFOMStereoImpl : torch::nn::Module {
   void to_channels_last();
   bool channels_last = false;
 
-  // BatchNorm layers to eval mode (the reference's freeze_bn, single-process training).
+  // BatchNorm layers to eval mode (the reference's freeze_bn): running statistics normalise and
+  // stay as they are. model->train() puts them back into training mode.
   void freeze_bn();
+
+  // Every BatchNorm layer normalises over the global batch of `group`'s ranks in training mode
+  // (SyncBatchNorm); nullptr restores per-process BatchNorm.
+  void set_batch_norm_group(const std::shared_ptr<BatchNormGroup>& group);
 
   // Unique parameters (shared modules counted once), optionally only trainable ones.
   std::vector<torch::Tensor> unique_parameters(bool trainable_only) const;

@@ -1,5 +1,7 @@
 #include "models/extractor.h"
 
+#include "models/sync_batchnorm.h"
+
 #include <ATen/Parallel.h>
 
 #include <cmath>
@@ -10,7 +12,8 @@ namespace defom::models {
 namespace nn = torch::nn;
 
 torch::nn::AnyModule make_norm(const std::string& norm_fn, int64_t c) {
-  if (norm_fn == "batch") return nn::AnyModule(nn::BatchNorm2d(c));
+  // SyncBatchNorm2d is BatchNorm2d until a process group is attached (distributed training).
+  if (norm_fn == "batch") return nn::AnyModule(SyncBatchNorm2d(c));
   if (norm_fn == "instance") return nn::AnyModule(nn::InstanceNorm2d(c));
   if (norm_fn == "group") return nn::AnyModule(nn::GroupNorm(nn::GroupNormOptions(c / 8, c)));
   if (norm_fn == "none") return nn::AnyModule(nn::Identity());
@@ -91,7 +94,7 @@ torch::Tensor norm_act(nn::AnyModule& norm, torch::Tensor x, bool relu) {
                     x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
                     !(torch::GradMode::is_enabled() && x.requires_grad());
   auto* in = norm.ptr()->as<nn::InstanceNorm2d>();
-  auto* bn = norm.ptr()->as<nn::BatchNorm2d>();
+  auto* bn = norm.ptr()->as<SyncBatchNorm2d>();
   const bool fast_in = fast && in && !in->options.affine() && !in->options.track_running_stats();
   const bool fast_bn =
       fast && bn && !bn->is_training() && bn->options.track_running_stats() && bn->options.affine();
@@ -139,7 +142,7 @@ static void init_encoder(nn::Module& m) {
   for (auto& sub : m.modules(/*include_self=*/false)) {
     if (auto* c = sub->as<nn::Conv2d>()) {
       nn::init::kaiming_normal_(c->weight, 0.0, torch::kFanOut, torch::kReLU);
-    } else if (auto* bn = sub->as<nn::BatchNorm2d>()) {
+    } else if (auto* bn = sub->as<SyncBatchNorm2d>()) {
       if (bn->weight.defined()) bn->weight.fill_(1.0);
       if (bn->bias.defined()) bn->bias.zero_();
     } else if (auto* gn = sub->as<nn::GroupNorm>()) {

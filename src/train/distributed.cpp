@@ -9,6 +9,8 @@
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 
+#include "models/sync_batchnorm.h"
+
 namespace defom::train {
 
 namespace {
@@ -253,6 +255,32 @@ std::vector<int64_t> Distributed::broadcast_ints(const std::vector<int64_t>& val
 
 void Distributed::barrier() {
   guarded("barrier", [&] { impl_->pg->barrier()->wait(); });
+}
+
+void Distributed::all_reduce_sum(torch::Tensor& t) {
+  guarded("SyncBatchNorm all-reduce", [&] {
+    auto flat = t.detach().to(torch::kCPU).contiguous();
+    impl_->run({flat});
+    if (!flat.is_same(t)) t.detach().copy_(flat);
+  });
+}
+
+namespace {
+
+class GlooBatchNormGroup : public models::BatchNormGroup {
+ public:
+  explicit GlooBatchNormGroup(Distributed& dist) : dist_(dist) {}
+  int world_size() const override { return dist_.world_size(); }
+  void all_reduce_sum(torch::Tensor& t) override { dist_.all_reduce_sum(t); }
+
+ private:
+  Distributed& dist_;
+};
+
+}  // namespace
+
+std::shared_ptr<models::BatchNormGroup> Distributed::batch_norm_group() {
+  return std::make_shared<GlooBatchNormGroup>(*this);
 }
 
 }  // namespace defom::train

@@ -16,6 +16,10 @@
 #include <string>
 #include <vector>
 
+namespace defom::models {
+class BatchNormGroup;
+}
+
 namespace defom::train {
 
 // A distributed run cannot start or go on: a peer did not connect within the timeout, died, or
@@ -79,6 +83,13 @@ class Distributed {
   std::vector<int64_t> broadcast_ints(const std::vector<int64_t>& values, int root = 0);
 
   void barrier();
+
+  // Sums `t` over the ranks, in place.
+  void all_reduce_sum(torch::Tensor& t);
+
+  // This process group as SyncBatchNorm's group (models::DEFOMStereo::set_batch_norm_group). It
+  // refers to this object, which must outlive the model's use of it.
+  std::shared_ptr<models::BatchNormGroup> batch_norm_group();
 
  private:
   struct Impl;

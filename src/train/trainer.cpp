@@ -279,21 +279,29 @@ int64_t Trainer::run() {
       opts_.stop_after >= 0 ? std::min<int64_t>(opts_.stop_after, tc.num_steps) : tc.num_steps;
   util::Progress progress(tc.num_steps, "step", step_, tc.batch_size);
   const torch::Device device(tc.device);
-  model_->train();
-  if (tc.freeze_bn) model_->freeze_bn();
+  // BatchNorm (train.bn_mode): frozen layers stay in eval mode; training ones normalise with the
+  // global batch, SyncBatchNorm over the ranks as in the authors' distributed runs.
+  auto bn_frozen_at = [&tc](int64_t step) {
+    return tc.bn_mode == "frozen" || (tc.bn_mode == "until_validation" && step >= tc.val_freq);
+  };
+  auto set_train_mode = [&](int64_t step) {
+    model_->train();
+    if (bn_frozen_at(step)) model_->freeze_bn();
+  };
+  set_train_mode(step_);
+  bool bn_frozen = bn_frozen_at(step_);
+  log << "BatchNorm: "
+      << (bn_frozen ? "frozen"
+          : dist    ? "trains (SyncBatchNorm)"
+                    : "trains")
+      << " (train.bn_mode " << tc.bn_mode << ")\n";
   GradientHook average_gradients;
-  std::vector<torch::Tensor> buffers;
   if (dist) {
     average_gradients = [dist](const std::vector<torch::Tensor>& params) {
       dist->average_gradients(params);
     };
-    // Unfrozen BatchNorm normalises with each rank's own samples (no SyncBatchNorm here); its
-    // running statistics follow rank 0's, as DDP's broadcast_buffers does.
-    if (!tc.freeze_bn) {
-      buffers = unique_tensors(*model_, /*buffers_only=*/true);
-      log << "warning: train.freeze_bn=false with " << world << " ranks: BatchNorm uses each "
-          << "rank's " << lopts.batch_size << " samples, not the global batch\n";
-    }
+    // Every rank computes the same global statistics, so running statistics agree too.
+    model_->set_batch_norm_group(dist->batch_norm_group());
   }
 
   while (step_ < end) {
@@ -303,9 +311,13 @@ int64_t Trainer::run() {
     const double lr = impl_->schedule->lr(step_);
     StepStats stats;
     try {
-      if (dist) {
-        dist->set_step(step_);
-        if (!buffers.empty()) dist->broadcast(buffers);
+      if (dist) dist->set_step(step_);
+      if (bn_frozen_at(step_) != bn_frozen) {
+        // until_validation: frozen from the first validation on, with or without a validation set.
+        bn_frozen = bn_frozen_at(step_);
+        set_train_mode(step_);
+        log << "BatchNorm frozen from step " << step_ << " on (train.bn_mode " << tc.bn_mode
+            << ")\n";
       }
       stats = train_step(model_, *opt_, batch->left.to(device), batch->right.to(device),
                          batch->disp.to(device), batch->valid.to(device), tc.train_iters,
@@ -372,8 +384,7 @@ int64_t Trainer::run() {
       if (summary.epe) impl_->events->add_scalar("val/epe", *summary.epe, step_);
       if (summary.bad) impl_->events->add_scalar("val/bad", 100.0 * *summary.bad, step_);
       impl_->events->flush();
-      model_->train();
-      if (tc.freeze_bn) model_->freeze_bn();
+      set_train_mode(step_);  // back to the chosen BatchNorm mode
     }
   }
   if (main && step_ % tc.save_latest_ckpt_freq != 0) save_state(latest_path());

@@ -119,7 +119,7 @@ TEST(ConfigDefaults, EqualTheReference) {
   EXPECT_EQ(c.train.num_steps, 200000);
   EXPECT_EQ(c.train.image_size, (std::vector<int>{320, 736}));
   EXPECT_DOUBLE_EQ(c.train.clip_grad_norm, 1.0);
-  EXPECT_TRUE(c.train.freeze_bn);
+  EXPECT_EQ(c.train.bn_mode, "train");  // the authors' runs train BatchNorm
   EXPECT_EQ(c.train.train_datasets, (std::vector<std::string>{"sceneflow"}));
   EXPECT_EQ(c.train.train_folds, (std::vector<int>{1}));
   EXPECT_EQ(c.train.spatial_scale, (std::vector<double>{-0.2, 0.4}));
@@ -207,7 +207,7 @@ TEST(ConfigOverride, AllValueKinds) {
       "model.idepth_scale=0.25",                      // double
       "model.drop_path_rate=0",                       // an int literal for a double
       "model.scale_update=false",                     // bool
-      "train.freeze_bn=no",                           // YAML 1.1 bool
+      "train.noyjitter=yes",                          // YAML 1.1 bool
       "model.dinov2_encoder=vitl",                    // string
       "train.name=my run",                            // string with a space
       "train.restore_ckpt=",                          // empty string
@@ -224,7 +224,7 @@ TEST(ConfigOverride, AllValueKinds) {
   EXPECT_DOUBLE_EQ(c.model.idepth_scale, 0.25);
   EXPECT_DOUBLE_EQ(c.model.drop_path_rate, 0.0);
   EXPECT_FALSE(c.model.scale_update);
-  EXPECT_FALSE(c.train.freeze_bn);
+  EXPECT_TRUE(c.train.noyjitter);
   EXPECT_EQ(c.model.dinov2_encoder, "vitl");
   EXPECT_EQ(c.train.name, "my run");
   EXPECT_EQ(c.train.restore_ckpt, "");
@@ -264,6 +264,14 @@ TEST(ConfigOverride, SyntaxErrorsNameTheOverride) {
   msg = error_of([&] { defom::apply_override(c, "lr=1e-4"); });
   EXPECT_CONTAINS(msg, "override 'lr=1e-4'");
   EXPECT_CONTAINS(msg, "did you mean 'train.lr'?");
+
+  // A key of an earlier version names its replacement.
+  msg = error_of([&] { defom::apply_override(c, "train.freeze_bn=true"); });
+  EXPECT_CONTAINS(msg, "unknown key 'train.freeze_bn'");
+  EXPECT_CONTAINS(msg, "replaced by train.bn_mode");
+  msg = error_of([&] { defom::apply_override(c, "train.bn_mode=sync"); });
+  EXPECT_CONTAINS(msg, "train.bn_mode");
+  EXPECT_CONTAINS(msg, "train, frozen or until_validation");
 
   msg = error_of([&] { defom::apply_override(c, "model.hidden_dims.0=3"); });
   EXPECT_CONTAINS(msg, "override 'model.hidden_dims.0=3'");
@@ -691,6 +699,18 @@ TEST(ConfigFiles, EveryFileLoadsValidatesAndRoundTrips) {
        {"sceneflow.yaml", "sceneflow_vitl.yaml", "kitti.yaml", "middlebury_stage1.yaml",
         "middlebury_stage2.yaml", "eth3d_stage1.yaml", "eth3d_stage2.yaml", "rvc.yaml"})
     EXPECT_TRUE(fs::is_regular_file(fs::path(kSource) / "configs" / name)) << name;
+}
+
+TEST(ConfigFiles, PaperRecipesTrainBatchNorm) {
+  // Every config that reproduces a paper checkpoint trains BatchNorm (SyncBatchNorm across
+  // ranks), as the authors' distributed runs did (../shared/REFERENCE.md, Training recipe).
+  for (const char* name :
+       {"sceneflow.yaml", "sceneflow_vitl.yaml", "kitti.yaml", "middlebury_stage1.yaml",
+        "middlebury_stage2.yaml", "eth3d_stage1.yaml", "eth3d_stage2.yaml", "rvc_stage1.yaml",
+        "rvc_stage2.yaml", "rvc.yaml"}) {
+    const Config c = defom::load_config({kSource + "/configs/" + name});
+    EXPECT_EQ(c.train.bn_mode, "train") << name;
+  }
 }
 
 TEST(ConfigFiles, SceneFlowIsTheReferenceRecipe) {

@@ -8,6 +8,7 @@
 #include "models/corr.h"
 #include "models/dinov2.h"
 #include "models/extractor.h"
+#include "models/sync_batchnorm.h"
 
 using defom::models::CorrBlock1D;
 
@@ -114,7 +115,7 @@ TEST_P(NormActKernel, ChannelsLastFastPathMatchesATen) {
   const auto c = GetParam();
   torch::manual_seed(5);
   auto norm = defom::models::make_norm(c.norm, 24);
-  if (auto* bn = norm.ptr()->as<torch::nn::BatchNorm2d>()) {
+  if (auto* bn = norm.ptr()->as<defom::models::SyncBatchNorm2d>()) {
     torch::NoGradGuard ng;
     bn->running_mean.uniform_(-1, 1);
     bn->running_var.uniform_(0.5, 2);

@@ -15,6 +15,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -24,10 +25,16 @@
 #include <vector>
 
 #include "data/loader.h"
+#include "golden.h"
 #include "io/checkpoint.h"
 #include "io/formats.h"
+#include "models/defom_stereo.h"
+#include "models/fill.h"
+#include "models/sync_batchnorm.h"
 #include "test_util.h"
 #include "train/distributed.h"
+#include "train/schedule.h"
+#include "train/step.h"
 
 extern char** environ;
 
@@ -146,20 +153,26 @@ void sceneflow_tree(const std::string& root) {
   }
 }
 
-// The DEFOM baseline variant (no DAv2) at a tiny crop.
-std::string write_config(const tu::TempDir& dir, int num_steps) {
+// The DEFOM baseline variant (no DAv2) at a tiny crop, or with `full` the full ViT-S model
+// (random DINOv2 weights) with one scale update and drop path off: drop path draws per sample
+// from each process's generator, so ranks with one sample each draw other masks than one
+// process with both (in the reference's DDP runs too).
+std::string write_config(const tu::TempDir& dir, int num_steps, bool full = false) {
   const std::string path = dir.file("tiny.yaml");
   std::ofstream f(path);
   f << "model:\n"
-       "  use_defom_context: false\n  use_defom_feature: false\n  depth_init: false\n"
-       "  scale_update: false\n"
-       "train:\n"
+    << (full ? "  drop_path_rate: 0.0\n"
+             : "  use_defom_context: false\n  use_defom_feature: false\n  depth_init: false\n"
+               "  scale_update: false\n")
+    << "train:\n"
        "  batch_size: 2\n  num_steps: "
-    << num_steps
-    << "\n  image_size: [64, 96]\n  train_iters: 3\n  scale_iters: 0\n"
+    << num_steps << "\n  image_size: [64, 96]\n  train_iters: 3\n  scale_iters: " << (full ? 1 : 0)
+    << "\n"
        "  num_workers: 0\n  save_latest_ckpt_freq: 1\n  save_ckpt_freq: 1000\n  log_freq: 1\n"
        "  val_freq: 1000\n  dist_timeout_s: 20\n"
-       "eval:\n  scale_iters: 0\n"
+       "eval:\n  scale_iters: "
+    << (full ? 1 : 0)
+    << "\n"
        "data:\n  roots:\n    sceneflow: "
     << dir.file("SceneFlow") << "\n";
   return path;
@@ -231,6 +244,31 @@ class IndexDataset : public data::StereoDataset {
   std::vector<data::SampleFiles> files_;
 };
 
+// Runs body(rank, group) on two ranks: threads of this process joined by Gloo over loopback.
+// Returns each rank's error message ("" when it finished).
+std::vector<std::string> run_two_ranks(const std::function<void(int, train::Distributed&)>& body) {
+  const int port = free_port();
+  std::vector<std::string> errors(2);
+  auto run = [&](int rank) {
+    try {
+      train::DistOptions o;
+      o.rank = rank;
+      o.world_size = 2;
+      o.master_port = port;
+      o.timeout_s = 60;
+      train::Distributed d(o);
+      body(rank, d);
+      d.barrier();
+    } catch (const std::exception& e) {
+      errors[rank] = e.what();
+    }
+  };
+  std::thread t1(run, 1);
+  run(0);
+  t1.join();
+  return errors;
+}
+
 }  // namespace
 
 // ---- sharding ----------------------------------------------------------------------------------
@@ -284,40 +322,24 @@ TEST(Distributed, RankBatchesTogetherAreTheSingleProcessBatch) {
 // ------------------------------------------------------------------
 
 TEST(Distributed, GlooAveragesGradientsAndBroadcasts) {
-  const int port = free_port();
-  std::vector<std::string> errors(2);
   std::vector<std::vector<torch::Tensor>> grads(2), bcast(2);
   std::vector<std::vector<double>> means(2);
-  auto body = [&](int rank) {
-    try {
-      train::DistOptions o;
-      o.rank = rank;
-      o.world_size = 2;
-      o.master_port = port;
-      o.timeout_s = 20;
-      train::Distributed d(o);
-      // Three parameters; the second has a gradient on rank 1 only, the third on none.
-      std::vector<torch::Tensor> ps = {torch::zeros({3, 4}, torch::requires_grad()),
-                                       torch::zeros({5}, torch::requires_grad()),
-                                       torch::zeros({2}, torch::requires_grad())};
-      ps[0].mutable_grad() = torch::full({3, 4}, rank == 0 ? 1.0 : 3.0);
-      if (rank == 1) ps[1].mutable_grad() = torch::full({5}, 4.0);
-      d.set_step(7);
-      d.average_gradients(ps, /*bucket_mb=*/1e-5);  // tiny buckets: several in flight
-      for (auto& p : ps) grads[rank].push_back(p.grad());
-      std::vector<torch::Tensor> ts = {torch::full({2, 2}, rank + 1.0),
-                                       torch::full({3}, rank + 10, torch::kInt64)};
-      d.broadcast(ts);
-      bcast[rank] = ts;
-      means[rank] = d.average({rank * 2.0, 1.0});
-      d.barrier();
-    } catch (const std::exception& e) {
-      errors[rank] = e.what();
-    }
-  };
-  std::thread t1(body, 1);
-  body(0);
-  t1.join();
+  const auto errors = run_two_ranks([&](int rank, train::Distributed& d) {
+    // Three parameters; the second has a gradient on rank 1 only, the third on none.
+    std::vector<torch::Tensor> ps = {torch::zeros({3, 4}, torch::requires_grad()),
+                                     torch::zeros({5}, torch::requires_grad()),
+                                     torch::zeros({2}, torch::requires_grad())};
+    ps[0].mutable_grad() = torch::full({3, 4}, rank == 0 ? 1.0 : 3.0);
+    if (rank == 1) ps[1].mutable_grad() = torch::full({5}, 4.0);
+    d.set_step(7);
+    d.average_gradients(ps, /*bucket_mb=*/1e-5);  // tiny buckets: several in flight
+    for (auto& p : ps) grads[rank].push_back(p.grad());
+    std::vector<torch::Tensor> ts = {torch::full({2, 2}, rank + 1.0),
+                                     torch::full({3}, rank + 10, torch::kInt64)};
+    d.broadcast(ts);
+    bcast[rank] = ts;
+    means[rank] = d.average({rank * 2.0, 1.0});
+  });
   for (int r = 0; r < 2; ++r) {
     ASSERT_EQ(errors[r], "") << "rank " << r;
     EXPECT_TRUE(torch::allclose(grads[r][0], torch::full({3, 4}, 2.0)));
@@ -327,6 +349,205 @@ TEST(Distributed, GlooAveragesGradientsAndBroadcasts) {
     EXPECT_TRUE(torch::equal(bcast[r][0], torch::full({2, 2}, 1.0)));
     EXPECT_TRUE(torch::equal(bcast[r][1], torch::full({3}, 10, torch::kInt64)));
     EXPECT_EQ(means[r], (std::vector<double>{1.0, 1.0}));
+  }
+}
+
+// ---- SyncBatchNorm ---------------------------------------------------------------------------
+
+TEST(SyncBatchNorm, TwoRanksWithUnequalBatchesEqualOneBatchNormOverAll) {
+  // torch.nn.SyncBatchNorm's contract: ranks holding 1 and 2 samples of a batch of 3 normalise,
+  // back-propagate and update running statistics as one BatchNorm2d over the 3 samples.
+  torch::manual_seed(3);
+  const auto x = torch::randn({3, 4, 5, 6}) * 2 + 0.7;
+  const auto gy = torch::randn({3, 4, 5, 6});  // dLoss/dy of a loss summed over the samples
+  const auto w = 1 + 0.3 * torch::randn({4}), b = 0.2 * torch::randn({4});
+  torch::nn::BatchNorm2d ref(4);
+  {
+    torch::NoGradGuard ng;
+    ref->weight.copy_(w);
+    ref->bias.copy_(b);
+  }
+  auto xr = x.clone().requires_grad_();
+  const auto yr = ref->forward(xr);
+  (yr * gy).sum().backward();
+
+  const int64_t split[3] = {0, 1, 3};
+  std::vector<torch::Tensor> y(2), gx(2), gw(2), gb(2), rm(2), rv(2), nb(2);
+  const auto errors = run_two_ranks([&](int rank, train::Distributed& d) {
+    models::SyncBatchNorm2d bn(4);
+    {
+      torch::NoGradGuard ng;
+      bn->weight.copy_(w);
+      bn->bias.copy_(b);
+    }
+    bn->group = d.batch_norm_group();
+    auto xi = x.slice(0, split[rank], split[rank + 1]).clone().requires_grad_();
+    y[rank] = bn->forward(xi);
+    (y[rank] * gy.slice(0, split[rank], split[rank + 1])).sum().backward();
+    gx[rank] = xi.grad();
+    gw[rank] = bn->weight.grad();
+    gb[rank] = bn->bias.grad();
+    rm[rank] = bn->running_mean.clone();
+    rv[rank] = bn->running_var.clone();
+    nb[rank] = bn->num_batches_tracked.clone();
+  });
+  ASSERT_EQ(errors[0], "");
+  ASSERT_EQ(errors[1], "");
+  using defom::testing::rel_error;
+  const double ey = rel_error(torch::cat({y[0], y[1]}), yr);
+  const double egx = rel_error(torch::cat({gx[0], gx[1]}), xr.grad());
+  // Weight and bias get each rank's terms; DDP's averaging of a summed loss makes them whole.
+  const double egw = rel_error(gw[0] + gw[1], ref->weight.grad());
+  const double egb = rel_error(gb[0] + gb[1], ref->bias.grad());
+  std::cerr << "output " << ey << ", input grad " << egx << ", weight grad " << egw
+            << ", bias grad " << egb << "\n";
+  // Measured ~1e-7 (float32 rounding); a missing all-reduce anywhere gives O(1) differences.
+  EXPECT_LT(ey, 2e-6);
+  EXPECT_LT(egx, 2e-6);
+  EXPECT_LT(egw, 2e-6);
+  EXPECT_LT(egb, 2e-6);
+  for (int r = 0; r < 2; ++r) {
+    // Running statistics from the global mean and unbiased global variance, on every rank.
+    EXPECT_LT(rel_error(rm[r], ref->running_mean), 1e-6) << "rank " << r;
+    EXPECT_LT(rel_error(rv[r], ref->running_var), 1e-6) << "rank " << r;
+    EXPECT_EQ(nb[r].item<int64_t>(), 1);
+  }
+}
+
+TEST(SyncBatchNorm, WithoutAGroupOrInEvalModeItIsBatchNorm2d) {
+  torch::manual_seed(4);
+  const auto x = torch::randn({2, 3, 4, 5});
+  torch::nn::BatchNorm2d ref(3);
+  models::SyncBatchNorm2d bn(3);
+  EXPECT_TRUE(torch::equal(bn->forward(x), ref->forward(x)));
+  EXPECT_TRUE(torch::equal(bn->running_var, ref->running_var));
+  bn->eval();
+  ref->eval();
+  EXPECT_TRUE(torch::equal(bn->forward(x), ref->forward(x)));
+  // The state-dict keys are BatchNorm2d's.
+  std::vector<std::string> a, b;
+  for (const auto& p : bn->named_parameters()) a.push_back(p.key());
+  for (const auto& p : bn->named_buffers()) a.push_back(p.key());
+  for (const auto& p : ref->named_parameters()) b.push_back(p.key());
+  for (const auto& p : ref->named_buffers()) b.push_back(p.key());
+  EXPECT_EQ(a, b);
+}
+
+TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
+  // The BatchNorm-training golden step (../shared/golden/train_step_vits_bn): two
+  // ranks with one sample each (SyncBatchNorm + gradient averaging) against one process with the
+  // batch of two. The golden valid masks hold different pixel counts per sample, which makes
+  // DDP's mean of per-rank losses differ from the global mean (in the reference too); the
+  // comparison uses a dense mask so both ranks average over as many pixels.
+  DEFOM_REQUIRE_GOLDEN();
+  auto j = defom::testing::golden_json("train_step_vits_bn.json");
+  auto g = defom::testing::golden_tensors("train_step_vits_bn.pt");
+  const auto& mj = j.at("model");
+  ModelConfig cfg;
+  cfg.dinov2_encoder = mj.at("dinov2_encoder");
+  cfg.idepth_scale = mj.at("idepth_scale");
+  cfg.corr_levels = mj.at("corr_levels");
+  cfg.corr_radius = mj.at("corr_radius");
+  cfg.drop_path_rate = 0.0;
+  const int iters = j.at("iters"), scale_iters = j.at("scale_iters");
+  const double max_lr = j.at("optimizer").at("max_lr"), wd = j.at("optimizer").at("weight_decay");
+  train::OneCycleSchedule sched(max_lr, j.at("schedule").at("total_steps"),
+                                j.at("schedule").at("pct_start"));
+  const auto valid = torch::ones_like(g["valid"]);
+  // One step: from the second step on, AdamW has turned gradient elements that are ~0 (among
+  // them every conv bias before a BatchNorm, whose true gradient is 0) into lr-sized steps of
+  // either sign, and gradients of convolutions behind a normalisation then differ by up to 2e-3
+  // between two single-process runs with 1 and 2 threads: no longer a test of SyncBatchNorm.
+  const int kSteps = 1;
+  struct Result {
+    std::vector<double> loss, grad_norm;
+    std::map<std::string, torch::Tensor> grads, state;
+  };
+  // One process's run on samples [lo, hi) of the batch; `d` null for the single process, which
+  // runs the same SyncBatchNorm computation over a group of itself. (ATen's batch_norm, which
+  // the single-process golden test matches, differs from it in this model by up to 3.6e-2 of
+  // the largest element on cnet.layer3.1.conv1.weight's gradient after one step, while the two
+  // agree to 2e-7 on isolated BatchNorm layers and chains, and our float computation agrees
+  // with the same in float64 to 2e-6: an open question, see the #15 notes.)
+  auto train = [&](int64_t lo, int64_t hi, train::Distributed* d) {
+    Result r;
+    models::DEFOMStereo model(cfg);
+    models::fill_deterministic(*model);
+    model->train();
+    if (d)
+      model->set_batch_norm_group(d->batch_norm_group());
+    else
+      model->set_batch_norm_group(std::make_shared<models::LocalBatchNormGroup>());
+    auto opt = train::make_adamw(model, max_lr, wd);
+    train::GradientHook hook;
+    if (d) hook = [d](const std::vector<torch::Tensor>& ps) { d->average_gradients(ps); };
+    for (int step = 0; step < kSteps; ++step) {
+      auto st = train::train_step(model, *opt, g["input.left"].slice(0, lo, hi),
+                                  g["input.right"].slice(0, lo, hi), g["gt"].slice(0, lo, hi),
+                                  valid.slice(0, lo, hi), iters, scale_iters, sched.lr(step),
+                                  j.at("clip_grad_norm"), hook);
+      r.loss.push_back(d ? d->average({st.loss})[0] : st.loss);
+      r.grad_norm.push_back(st.grad_norm);
+    }
+    for (const auto& p : model->named_parameters())
+      if (p.value().grad().defined()) r.grads[p.key()] = p.value().grad().clone();
+    for (const auto& p : model->named_parameters()) r.state[p.key()] = p.value().detach().clone();
+    for (const auto& b : model->named_buffers()) r.state[b.key()] = b.value().clone();
+    return r;
+  };
+  const Result single = train(0, 2, nullptr);
+  std::vector<Result> ranks(2);
+  const auto errors = run_two_ranks(
+      [&](int rank, train::Distributed& d) { ranks[rank] = train(rank, rank + 1, &d); });
+  ASSERT_EQ(errors[0], "");
+  ASSERT_EQ(errors[1], "");
+  // The weights before training (the FILL.md rule), for the update's size.
+  models::DEFOMStereo init(cfg);
+  models::fill_deterministic(*init);
+  std::map<std::string, torch::Tensor> before;
+  for (const auto& p : init->named_parameters()) before[p.key()] = p.value();
+  for (int r = 0; r < 2; ++r) {
+    for (int step = 0; step < kSteps; ++step) {
+      // Measured: <= 5e-7 relative (the order of float sums).
+      EXPECT_NEAR(ranks[r].loss[step], single.loss[step], 3e-6 * single.loss[step])
+          << "rank " << r << " step " << step;
+      EXPECT_NEAR(ranks[r].grad_norm[step], single.grad_norm[step], 3e-6 * single.grad_norm[step])
+          << "rank " << r << " step " << step;
+    }
+    double worst_grad = 0, worst_stat = 0, diff2 = 0, update2 = 0;
+    std::string worst_grad_key, worst_stat_key;
+    for (const auto& [k, gs] : single.grads) {
+      ASSERT_TRUE(ranks[r].grads.count(k)) << k;
+      const double e = defom::testing::rel_error(ranks[r].grads.at(k), gs);
+      if (e > worst_grad) worst_grad = e, worst_grad_key = k;
+    }
+    for (const auto& [k, v] : single.state) {
+      const auto& w = ranks[r].state.at(k);
+      if (!v.is_floating_point()) {
+        EXPECT_TRUE(torch::equal(w, v)) << k;  // num_batches_tracked
+        continue;
+      }
+      if (before.count(k)) {
+        const auto u = (v - before.at(k)).to(torch::kFloat64);
+        diff2 += (w - v).to(torch::kFloat64).pow(2).sum().item<double>();
+        update2 += u.pow(2).sum().item<double>();
+      } else if (k.find("running_") != std::string::npos) {
+        const double e = defom::testing::rel_error(w, v);
+        if (e > worst_stat) worst_stat = e, worst_stat_key = k;
+      }
+    }
+    const double upd = std::sqrt(diff2 / update2);
+    std::cerr << "rank " << r << ": clipped gradients " << worst_grad << " (" << worst_grad_key
+              << "), running statistics " << worst_stat << " (" << worst_stat_key
+              << "), weights |difference| / |update| " << upd << "\n";
+    // Measured: clipped gradients <= 2.2e-3 of their largest element (cnet.layer1.0.conv1.weight:
+    // convolutions behind a chain of BatchNorms amplify the batch-1 vs batch-2 summation order
+    // of every other layer), running statistics 1.6e-7, weights 7.7e-3 of the update. Skipping
+    // the backward all-reduce or the forward statistics' one moves them by O(1).
+    EXPECT_GT(update2, 0.0);
+    EXPECT_LT(worst_grad, 5e-3) << worst_grad_key;
+    EXPECT_LT(worst_stat, 1e-6) << worst_stat_key;
+    EXPECT_LT(upd, 1.5e-2);
   }
 }
 
@@ -353,10 +574,14 @@ TEST(Distributed, EnvironmentAndValidation) {
 // ---- defom_train, two processes
 // ------------------------------------------------------------------
 
-TEST(DistributedTrain, TwoRanksMatchOneProcessWithTheGlobalBatch) {
-  tu::TempDir dir("dist_train");
+// The baseline and the full model (BatchNorm training: SyncBatchNorm across the ranks).
+class DistributedTrainVariants : public ::testing::TestWithParam<bool> {};
+
+TEST_P(DistributedTrainVariants, TwoRanksMatchOneProcessWithTheGlobalBatch) {
+  const bool full = GetParam();
+  tu::TempDir dir(full ? "dist_train_full" : "dist_train");
   sceneflow_tree(dir.file("SceneFlow"));
-  const std::string config = write_config(dir, 3);
+  const std::string config = write_config(dir, 3, full);
   const auto t0 = std::chrono::steady_clock::now();
   // Single process, global batch 2.
   Child single = spawn(train_args(config, dir.str(), "single"), {}, dir.file("single.log"));
@@ -380,6 +605,7 @@ TEST(DistributedTrain, TwoRanksMatchOneProcessWithTheGlobalBatch) {
   std::cerr << "single " << std::chrono::duration<double>(t1 - t0).count() << " s, 2 ranks "
             << std::chrono::duration<double>(t2 - t1).count() << " s\n";
   EXPECT_NE(log0.find("2 ranks"), std::string::npos) << log0;
+  EXPECT_NE(log0.find("BatchNorm: trains (SyncBatchNorm)"), std::string::npos) << log0;
   EXPECT_EQ(log1, "");                            // rank 0 alone logs
   EXPECT_EQ(count_files(dir.file("rank1")), 0u);  // and writes files
   EXPECT_TRUE(fs::exists(dir.file("runs/dist/train.jsonl")));
@@ -429,6 +655,11 @@ TEST(DistributedTrain, TwoRanksMatchOneProcessWithTheGlobalBatch) {
   EXPECT_LT(rel, 1e-2);
   EXPECT_LT(max_diff, 3 * 2e-4);  // at most a few AdamW steps of lr 2e-4
 }
+
+INSTANTIATE_TEST_SUITE_P(Variants, DistributedTrainVariants, ::testing::Values(false, true),
+                         [](const ::testing::TestParamInfo<bool>& i) {
+                           return i.param ? "FullViTS" : "Baseline";
+                         });
 
 TEST(DistributedTrain, KillingARankStopsTheOtherWithAnError) {
   tu::TempDir dir("dist_kill");

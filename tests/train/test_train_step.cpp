@@ -1,6 +1,10 @@
-// The training recipe against the reference: the one-cycle schedule, the sequence loss, and one
-// full training step of the ViT-S model (loss, gradient norm, clipped gradients, AdamW update).
+// The training recipe against the reference: the one-cycle schedule, the sequence loss, one full
+// training step of the ViT-S model with BatchNorm frozen, and two consecutive steps with BatchNorm
+// training (loss, metrics, gradient norm, clipped gradients, the AdamW update, running
+// statistics).
 #include <gtest/gtest.h>
+
+#include <iostream>
 
 #include "golden.h"
 #include "models/defom_stereo.h"
@@ -50,10 +54,19 @@ TEST(SequenceLoss, RefusesNonFinitePredictions) {
   EXPECT_THROW(train::sequence_loss({bad}, gt, torch::ones({1, 1, 4, 4})), std::invalid_argument);
 }
 
-TEST(TrainStep, MatchesReferenceStep) {
-  DEFOM_REQUIRE_GOLDEN();
-  auto j = golden_json("train_step_vits.json");
-  auto g = golden_tensors("train_step_vits.pt");
+namespace {
+
+// ||(ours - before) - (ref - ref_before)|| / ||ref - ref_before||: the error of this step's
+// update relative to the update itself (a parameter moves by ~lr per step, far below its own
+// scale, so comparing parameters would hide a missing or mis-scaled step).
+double update_error(const torch::Tensor& ours, const torch::Tensor& before,
+                    const torch::Tensor& ref, const torch::Tensor& ref_before) {
+  auto u_ours = ours.to(torch::kFloat64) - before.to(torch::kFloat64);
+  auto u_ref = ref.to(torch::kFloat64) - ref_before.to(torch::kFloat64);
+  return ((u_ours - u_ref).norm() / u_ref.norm()).item<double>();
+}
+
+ModelConfig step_model_config(const nlohmann::ordered_json& j) {
   const auto& mj = j.at("model");
   ModelConfig cfg;
   cfg.dinov2_encoder = mj.at("dinov2_encoder");
@@ -61,7 +74,87 @@ TEST(TrainStep, MatchesReferenceStep) {
   cfg.corr_levels = mj.at("corr_levels");
   cfg.corr_radius = mj.at("corr_radius");
   cfg.drop_path_rate = j.at("drop_path_rate");
-  models::DEFOMStereo model(cfg);
+  return cfg;
+}
+
+std::map<std::string, torch::Tensor> parameters_of(models::DEFOMStereo& model) {
+  std::map<std::string, torch::Tensor> params;
+  for (auto& p : model->named_parameters()) params[p.key()] = p.value();
+  for (auto& b : model->named_buffers()) params[b.key()] = b.value();
+  return params;
+}
+
+// The bounds, from what this build measures against the golden files (printed by the tests).
+// Loss and gradient norm agree to <= 3e-7 relative in every step. A first step's clipped
+// gradients agree to <= 4.6e-5 of their largest element (1.4e-4 for
+// depth_feat.projects.0.weight, whose terms cancel), its updates to <= 1.7e-3 of their norm.
+// After the first AdamW update the gradients of convolutions followed by a normalisation become
+// ill-conditioned: our own two-step run with 1 and with 2 threads differs by 5.1e-3 on
+// cnet.conv08.conv.weight and 5e-4 on fnet.conv1.weight, as much as we differ from the
+// reference there (5.1e-3, 3.8e-4), so later steps get that bound. A skipped optimizer step or
+// a learning rate off by 1 % moves every update by >= 1e-2.
+constexpr double kLossTol = 1e-4, kStatTol = 1e-5;
+double grad_tol(int step) { return step == 0 ? 2e-4 : 1e-2; }
+double update_tol(int step) { return step == 0 ? 2.5e-3 : 5e-3; }
+
+// Checks one recorded step `prefix` ("" or "step0." ...) of golden `g` after `stats`; `before`
+// holds the parameters before the step, `ref_before` the reference's.
+void expect_step_matches(const train::StepStats& stats, models::DEFOMStereo& model,
+                         std::map<std::string, torch::Tensor>& g, const std::string& prefix,
+                         const nlohmann::ordered_json& metrics, int iters,
+                         const std::vector<std::string>& keys,
+                         const std::map<std::string, torch::Tensor>& before,
+                         const std::map<std::string, torch::Tensor>& ref_before,
+                         const std::string& param_after_prefix, int step) {
+  ASSERT_EQ(stats.predictions.size(), static_cast<size_t>(iters));
+  for (size_t i = 0; i < stats.predictions.size(); ++i) {
+    const auto key = prefix + "pred" + std::to_string(i);
+    ASSERT_TRUE(g.count(key)) << key;
+    EXPECT_LT(max_abs_error(stats.predictions[i], g[key]), 1e-3) << key;
+  }
+  EXPECT_FALSE(g.count(prefix + "pred" + std::to_string(iters))) << "more recorded predictions";
+  const double loss = g[prefix + "loss"].item<double>();
+  const double gnorm = g[prefix + "grad_norm_before_clip"].item<double>();
+  std::cout << prefix << "loss " << stats.loss << " (ref " << loss << ", rel "
+            << std::abs(stats.loss - loss) / loss << "), grad norm " << stats.grad_norm << " (ref "
+            << gnorm << ", rel " << std::abs(stats.grad_norm - gnorm) / gnorm << ")\n";
+  EXPECT_NEAR(stats.loss, loss, kLossTol * std::abs(loss));
+  EXPECT_NEAR(stats.grad_norm, gnorm, kLossTol * gnorm);
+  // The metrics are means over valid pixels: epe relative, the pixel fractions absolute.
+  EXPECT_NEAR(stats.metrics.epe, metrics.at("epe").get<double>(),
+              kLossTol * metrics.at("epe").get<double>());
+  EXPECT_NEAR(stats.metrics.px1, metrics.at("1px").get<double>(), 1e-5);
+  EXPECT_NEAR(stats.metrics.px3, metrics.at("3px").get<double>(), 1e-5);
+  EXPECT_NEAR(stats.metrics.px5, metrics.at("5px").get<double>(), 1e-5);
+  auto params = parameters_of(model);
+  for (const auto& name : keys) {
+    ASSERT_TRUE(params.count(name)) << name;
+    const auto& p = params[name];
+    ASSERT_TRUE(p.grad().defined()) << name;
+    const auto gkey = prefix + "grad_after_clip." + name;
+    const auto akey = prefix + param_after_prefix + name;
+    ASSERT_TRUE(g.count(gkey) && g.count(akey)) << name;
+    const double ge = rel_error(p.grad(), g[gkey]);
+    const double ue = update_error(p, before.at(name), g[akey], ref_before.at(name));
+    std::cout << "  " << name << ": gradient " << ge << ", update " << ue << "\n";
+    EXPECT_LT(ge, grad_tol(step)) << gkey;
+    EXPECT_LT(ue, update_tol(step)) << akey;
+  }
+}
+
+std::map<std::string, torch::Tensor> snapshot(models::DEFOMStereo& model) {
+  std::map<std::string, torch::Tensor> out;
+  for (auto& [k, v] : parameters_of(model)) out[k] = v.detach().clone();
+  return out;
+}
+
+}  // namespace
+
+TEST(TrainStep, MatchesReferenceStep) {
+  DEFOM_REQUIRE_GOLDEN();
+  auto j = golden_json("train_step_vits.json");
+  auto g = golden_tensors("train_step_vits.pt");
+  models::DEFOMStereo model(step_model_config(j));
   models::fill_deterministic(*model);
   model->train();
   model->freeze_bn();
@@ -73,37 +166,62 @@ TEST(TrainStep, MatchesReferenceStep) {
   const double lr = sched.lr(0);
   EXPECT_NEAR(lr, o.at("lr_used_for_this_step").get<double>(), 1e-15);
   EXPECT_NEAR(sched.lr(1), o.at("lr_after_scheduler_step").get<double>(), 1e-15);
+  std::vector<std::string> keys;
+  for (const auto& [key, ref] : g)
+    if (key.rfind("param_after_step.", 0) == 0) keys.push_back(key.substr(17));
+  EXPECT_EQ(keys.size(), 7u);
+  // The reference's parameters before the step are the FILL.md rule's, which fill_deterministic
+  // reproduces exactly (tests/models: fill_check.json).
+  const auto before = snapshot(model);
   auto stats =
       train::train_step(model, *opt, g["input.left"], g["input.right"], g["gt"], g["valid"],
                         j.at("iters"), j.at("scale_iters"), lr, j.at("clip_grad_norm"));
-  for (size_t i = 0; i < stats.predictions.size(); ++i) {
-    EXPECT_LT(max_abs_error(stats.predictions[i], g["pred" + std::to_string(i)]), 1e-3)
-        << "pred" << i;
-  }
-  EXPECT_NEAR(stats.loss, g["loss"].item<double>(), 1e-4 * std::abs(g["loss"].item<double>()));
-  EXPECT_NEAR(stats.grad_norm, g["grad_norm_before_clip"].item<double>(),
-              1e-4 * g["grad_norm_before_clip"].item<double>());
-  const auto& m = j.at("metrics");
-  EXPECT_NEAR(stats.metrics.epe, m.at("epe").get<double>(), 1e-4 * m.at("epe").get<double>());
-  std::map<std::string, torch::Tensor> params;
-  for (auto& p : model->named_parameters()) params[p.key()] = p.value();
-  int checked = 0;
-  for (const auto& [key, ref] : g) {
-    for (const std::string prefix : {"grad_after_clip.", "param_after_step."}) {
-      if (key.rfind(prefix, 0) != 0) continue;
-      const std::string name = key.substr(prefix.size());
-      ASSERT_TRUE(params.count(name)) << name;
-      const auto& p = params[name];
-      if (prefix == "grad_after_clip.") {
-        ASSERT_TRUE(p.grad().defined()) << name;
-        EXPECT_LT(rel_error(p.grad(), ref), 1e-4) << key;
-      } else {
-        // Relative to the size of this step's update, not just to the parameter's scale.
-        EXPECT_LT(rel_error(p, ref), 1e-4) << key;
-      }
-      ++checked;
-    }
-  }
-  EXPECT_EQ(checked, 14);
+  expect_step_matches(stats, model, g, "", j.at("metrics"), j.at("iters"), keys, before, before,
+                      "param_after_step.", 0);
 }
 
+TEST(TrainStep, MatchesReferenceWithBatchNormTraining) {
+  // Two consecutive steps with BatchNorm in training mode, as the authors' runs train
+  // (../shared/REFERENCE.md, Training recipe): batch statistics normalise, running statistics
+  // move, the BatchNorm affine parameters get gradients.
+  DEFOM_REQUIRE_GOLDEN();
+  auto j = golden_json("train_step_vits_bn.json");
+  auto g = golden_tensors("train_step_vits_bn.pt");
+  ASSERT_FALSE(j.at("freeze_bn").get<bool>());
+  models::DEFOMStereo model(step_model_config(j));
+  models::fill_deterministic(*model);
+  model->train();
+  const auto keys = j.at("parameters").get<std::vector<std::string>>();
+  const auto bn_buffers = j.at("bn_buffers").get<std::vector<std::string>>();
+  ASSERT_EQ(keys.size(), 9u);
+  ASSERT_EQ(bn_buffers.size(), 6u);
+  std::map<std::string, torch::Tensor> ref_before;
+  auto params = parameters_of(model);
+  for (const auto& k : keys) {
+    ref_before[k] = g.at("param_before." + k);
+    EXPECT_EQ(max_abs_error(params.at(k), ref_before[k]), 0.0) << "FILL.md rule: " << k;
+  }
+  const auto& o = j.at("optimizer");
+  auto opt = train::make_adamw(model, o.at("max_lr"), o.at("weight_decay"));
+  train::OneCycleSchedule sched(o.at("max_lr"), j.at("schedule").at("total_steps"),
+                                j.at("schedule").at("pct_start"));
+  const int steps = j.at("steps");
+  ASSERT_EQ(steps, 2);
+  for (int step = 0; step < steps; ++step) {
+    const std::string prefix = "step" + std::to_string(step) + ".";
+    const auto before = snapshot(model);
+    auto stats = train::train_step(model, *opt, g["input.left"], g["input.right"], g["gt"],
+                                   g["valid"], j.at("iters"), j.at("scale_iters"), sched.lr(step),
+                                   j.at("clip_grad_norm"));
+    expect_step_matches(stats, model, g, prefix, j.at("metrics")[step], j.at("iters"), keys, before,
+                        ref_before, "param_after.", step);
+    params = parameters_of(model);
+    for (const auto& b : bn_buffers) {
+      const double e = rel_error(params.at(b), g.at(prefix + "buffer." + b));
+      std::cout << "  " << b << ": " << e << "\n";
+      EXPECT_LT(e, kStatTol) << prefix << b;
+    }
+    // The next step starts from the reference's parameters after this one.
+    for (const auto& k : keys) ref_before[k] = g.at(prefix + "param_after." + k);
+  }
+}

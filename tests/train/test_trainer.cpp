@@ -86,31 +86,63 @@ train::TrainerOptions options(std::shared_ptr<const data::StereoDataset> ds, std
 
 }  // namespace
 
-TEST(Trainer, ResumeReachesTheSameWeightsAsAnUninterruptedRun) {
-  const auto dir = temp_dir("resume");
+// The variants the resume test runs: the baseline (no DAv2), and the full ViT-S model at a tiny
+// crop with the DINOv2 ViT's drop path active (rate 0.2, drawn from the CPU generator that the
+// checkpoint saves) and a scale update, which users train.
+Config resume_config(const std::string& dir, const std::string& name, bool full) {
+  auto c = tiny_config(dir, name);
+  if (full) {
+    c.model = ModelConfig();  // DEFOM-Stereo ViT-S, random DINOv2 weights
+    c.model.drop_path_rate = 0.2;
+    c.train.scale_iters = 1;
+    c.eval.scale_iters = 1;
+  }
+  return c;
+}
+
+// Sum of squared differences of two state dicts' floating-point tensors; non-floating ones must
+// be equal.
+double squared_difference(const std::vector<std::pair<std::string, torch::Tensor>>& a,
+                          const std::vector<std::pair<std::string, torch::Tensor>>& b) {
+  EXPECT_EQ(a.size(), b.size());
+  double d2 = 0;
+  for (size_t i = 0; i < a.size() && i < b.size(); ++i) {
+    EXPECT_EQ(a[i].first, b[i].first);
+    if (a[i].second.is_floating_point())
+      d2 += (a[i].second - b[i].second).to(torch::kFloat64).pow(2).sum().item<double>();
+  }
+  return d2;
+}
+
+class TrainerResume : public ::testing::TestWithParam<bool> {};
+
+TEST_P(TrainerResume, ReachesTheSameWeightsAsAnUninterruptedRun) {
+  const bool full = GetParam();
+  const auto dir = temp_dir(full ? "resume_full" : "resume");
   auto ds = std::make_shared<ShiftDataset>(6, 80, 112);
   std::ostringstream log;
   torch::set_num_threads(1);  // bitwise-reproducible CPU kernels
   {
-    train::Trainer t(tiny_config(dir, "straight"), options(ds, &log));
+    train::Trainer t(resume_config(dir, "straight", full), options(ds, &log));
     EXPECT_EQ(t.run(), 4);
   }
   {
     auto o = options(ds, &log);
     o.stop_after = 2;
-    train::Trainer t(tiny_config(dir, "resumed"), o);
+    train::Trainer t(resume_config(dir, "resumed", full), o);
     EXPECT_EQ(t.run(), 2);
   }
   {
     auto o = options(ds, &log);
     o.resume = true;
-    train::Trainer t(tiny_config(dir, "resumed"), o);
+    train::Trainer t(resume_config(dir, "resumed", full), o);
     EXPECT_EQ(t.step(), 2);
     EXPECT_EQ(t.run(), 4);
   }
   torch::set_num_threads(2);
   auto a = io::load_state_dict(dir + "/checkpoints/straight/straight.pth");
   auto b = io::load_state_dict(dir + "/checkpoints/resumed/resumed.pth");
+  auto init = io::load_state_dict(dir + "/checkpoints/straight/initial.pth");
   ASSERT_EQ(a.size(), b.size());
   int differing = 0;
   for (size_t i = 0; i < a.size(); ++i) {
@@ -118,6 +150,20 @@ TEST(Trainer, ResumeReachesTheSameWeightsAsAnUninterruptedRun) {
     if (!torch::equal(a[i].second, b[i].second)) ++differing;
   }
   EXPECT_EQ(differing, 0) << log.str();
+  // The runs trained: the weights moved away from the initial ones (by ~lr per element).
+  EXPECT_GT(squared_difference(a, init), 1e-6);
+  if (full) {
+    // The full model's drop path draws from the generator: a resume that did not restore it
+    // trains other weights. Two runs from different seeds tell the test can see that.
+    auto other = resume_config(dir, "reseeded", true);
+    other.train.seed = 4321;
+    torch::set_num_threads(1);
+    train::Trainer(other, options(ds, &log)).run();
+    torch::set_num_threads(2);
+    EXPECT_GT(squared_difference(a, io::load_state_dict(dir + "/checkpoints/reseeded/"
+                                                              "reseeded.pth")),
+              0.0);
+  }
   // The files a run promises.
   for (const char* f : {"config.yaml", "initial.pth", "latest.pth", "2_straight.pth",
                         "4_straight.pth", "straight.pth"}) {
@@ -137,6 +183,80 @@ TEST(Trainer, ResumeReachesTheSameWeightsAsAnUninterruptedRun) {
     EXPECT_EQ(e.path().filename().string().find(".tmp."), std::string::npos) << e.path();
   }
   fs::remove_all(dir);
+}
+
+INSTANTIATE_TEST_SUITE_P(Variants, TrainerResume, ::testing::Values(false, true),
+                         [](const ::testing::TestParamInfo<bool>& i) {
+                           return i.param ? "FullViTSWithDropPath" : "Baseline";
+                         });
+
+// The BatchNorm modes (train.bn_mode) on the context encoder's BatchNorm layers, read from the
+// checkpoints: num_batches_tracked counts the training-mode forwards, running statistics move
+// only then, and validation (eval mode) leaves them alone and restores the mode.
+struct BnRun {
+  int64_t tracked_at_2 = 0, tracked_at_4 = 0;
+  double moved_by_2 = 0, moved_2_to_4 = 0;  // squared change of the running statistics
+};
+
+BnRun train_bn_mode(const std::string& mode, bool validate) {
+  const auto dir = temp_dir("bn_" + mode + (validate ? "_val" : ""));
+  auto ds = std::make_shared<ShiftDataset>(6, 80, 112);
+  std::ostringstream log;
+  auto cfg = tiny_config(dir, "bn");
+  cfg.train.bn_mode = mode;
+  cfg.train.val_freq = 2;
+  auto o = options(ds, &log);
+  if (validate) o.validation = std::make_shared<ShiftDataset>(1, 64, 96);
+  train::Trainer t(cfg, o);
+  EXPECT_EQ(t.run(), 4) << log.str();
+  int validations = 0;
+  for (const auto& rec : util::read_jsonl(dir + "/runs/bn/train.jsonl"))
+    validations += rec.contains("validation");
+  EXPECT_EQ(validations, validate ? 2 : 0);
+  auto stats = [&](const std::string& file) {
+    std::vector<std::pair<std::string, torch::Tensor>> out;
+    int64_t tracked = -1;
+    for (auto& [k, v] : io::load_state_dict(dir + "/checkpoints/bn/" + file)) {
+      if (k.rfind("cnet.", 0) != 0) continue;
+      if (k.find("running_") != std::string::npos) out.emplace_back(k, v);
+      if (k == "cnet.norm1.num_batches_tracked") tracked = v.item<int64_t>();
+    }
+    return std::make_pair(out, tracked);
+  };
+  const auto s0 = stats("initial.pth"), s2 = stats("2_bn.pth"), s4 = stats("bn.pth");
+  EXPECT_FALSE(s0.first.empty());
+  EXPECT_EQ(s0.second, 0);
+  BnRun r;
+  r.tracked_at_2 = s2.second;
+  r.tracked_at_4 = s4.second;
+  r.moved_by_2 = squared_difference(s2.first, s0.first);
+  r.moved_2_to_4 = squared_difference(s4.first, s2.first);
+  fs::remove_all(dir);
+  return r;
+}
+
+TEST(TrainerBatchNorm, TrainsFrozenOrUntilTheFirstValidation) {
+  // train: every step's forward updates the statistics, validation does not and leaves
+  // BatchNorm training (the validation set is evaluated at steps 2 and 4).
+  const BnRun tr = train_bn_mode("train", /*validate=*/true);
+  EXPECT_EQ(tr.tracked_at_2, 2);
+  EXPECT_EQ(tr.tracked_at_4, 4);
+  EXPECT_GT(tr.moved_by_2, 0.0);
+  EXPECT_GT(tr.moved_2_to_4, 0.0);
+  // frozen: eval mode from step 0, the statistics are the initial ones.
+  const BnRun fr = train_bn_mode("frozen", /*validate=*/false);
+  EXPECT_EQ(fr.tracked_at_4, 0);
+  EXPECT_EQ(fr.moved_by_2, 0.0);
+  EXPECT_EQ(fr.moved_2_to_4, 0.0);
+  // until_validation (the reference's single-process run): trains for steps 1..val_freq, frozen
+  // after, with or without a validation set.
+  for (bool validate : {false, true}) {
+    const BnRun uv = train_bn_mode("until_validation", validate);
+    EXPECT_EQ(uv.tracked_at_2, 2) << validate;
+    EXPECT_EQ(uv.tracked_at_4, 2) << validate;
+    EXPECT_GT(uv.moved_by_2, 0.0) << validate;
+    EXPECT_EQ(uv.moved_2_to_4, 0.0) << validate;
+  }
 }
 
 TEST(Trainer, AnExistingRunIsNotOverwritten) {

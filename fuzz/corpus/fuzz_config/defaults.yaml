@@ -34,7 +34,7 @@ train:
   do_flip: ""
   noyjitter: false
   clip_grad_norm: 1.0
-  freeze_bn: true
+  bn_mode: train
   channels_last: false
   seed: 1234
   num_workers: 2
