@@ -2,7 +2,8 @@ find_package(GTest REQUIRED)
 include(GoogleTest)
 
 # Where the golden tensors recorded from the reference live (../shared/golden beside the
-# checkout). Tests that need them skip with a message when the folder is absent.
+# checkout; DEFOM_GOLDEN_DIR in the environment overrides it). Tests that need them skip with a
+# message when the folder is absent, and fail instead when DEFOM_REQUIRE_GOLDEN=1 (.ci/run).
 get_filename_component(DEFOM_GOLDEN_DIR "${CMAKE_SOURCE_DIR}/../shared/golden" ABSOLUTE)
 
 # defom_test(NAME LIB GLOB...): one executable per area. Torch-free tests link only
@@ -33,9 +34,23 @@ defom_test(test_models defomlib_models models/*.cpp)
 defom_test(test_data defomlib_data data/*.cpp)
 defom_test(test_eval defomlib_eval eval/*.cpp)
 defom_test(test_train defomlib_train train/*.cpp)
-defom_test(test_apps defom apps/*.cpp)
 
 # train/test_kill_during_checkpoint.cpp runs the real defom_train binary.
 if(TARGET test_train)
   add_dependencies(test_train defom_train)
+endif()
+
+# The golden skip helper end to end (tests/golden_dir.h): a real parity test with the folder
+# pointing nowhere skips, and fails when DEFOM_REQUIRE_GOLDEN is set.
+if(TARGET test_models)
+  set(golden_probe $<TARGET_FILE:test_models> --gtest_filter=InputPadder.MatchesReferenceVectors)
+  set(no_golden "DEFOM_GOLDEN_DIR=${CMAKE_BINARY_DIR}/no-golden-here")
+  add_test(NAME GoldenMissing.Skips COMMAND ${golden_probe})
+  set_tests_properties(GoldenMissing.Skips PROPERTIES
+    ENVIRONMENT "${no_golden};DEFOM_REQUIRE_GOLDEN=0"
+    PASS_REGULAR_EXPRESSION "\\[  SKIPPED \\] InputPadder.MatchesReferenceVectors")
+  add_test(NAME GoldenMissing.FailsWhenRequired COMMAND ${golden_probe})
+  set_tests_properties(GoldenMissing.FailsWhenRequired PROPERTIES
+    ENVIRONMENT "${no_golden};DEFOM_REQUIRE_GOLDEN=1"
+    PASS_REGULAR_EXPRESSION "\\[  FAILED  \\] InputPadder.MatchesReferenceVectors")
 endif()

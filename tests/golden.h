@@ -1,5 +1,5 @@
-// Access to ../shared/golden (tensors recorded from the authors' PyTorch code).
-// Tests that need it call DEFOM_REQUIRE_GOLDEN() first: without the folder they skip.
+// Reading ../shared/golden (tensors recorded from the authors' PyTorch code). Tests that need
+// it call DEFOM_REQUIRE_GOLDEN() first (golden_dir.h: skip without the folder, fail in CI).
 #pragma once
 
 #include <gtest/gtest.h>
@@ -11,23 +11,10 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "golden_dir.h"
 #include "io/checkpoint.h"
 
 namespace defom::testing {
-
-inline std::string golden_path(const std::string& name) {
-  return std::string(DEFOM_GOLDEN_DIR) + "/" + name;
-}
-
-inline bool golden_available() { return std::filesystem::exists(golden_path("FILL.md")); }
-
-#define DEFOM_REQUIRE_GOLDEN()                                      \
-  do {                                                              \
-    if (!::defom::testing::golden_available())                      \
-      GTEST_SKIP() << "golden folder " DEFOM_GOLDEN_DIR             \
-                      " not found (it ships beside the checkout "   \
-                      "as ../shared/golden); skipping parity test"; \
-  } while (0)
 
 inline nlohmann::ordered_json golden_json(const std::string& name) {
   std::ifstream in(golden_path(name));

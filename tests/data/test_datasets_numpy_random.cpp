@@ -10,26 +10,15 @@
 #include <set>
 
 #include "data/numpy_random.h"
+#include "golden_dir.h"
 
 namespace defom::data {
 namespace {
 
 nlohmann::json golden_numbers() {
-  std::ifstream in(std::string(DEFOM_GOLDEN_DIR) + "/numbers.json");
+  std::ifstream in(defom::testing::golden_path("numbers.json"));
   return nlohmann::json::parse(in);
 }
-
-bool golden_available() {
-  return std::filesystem::exists(std::string(DEFOM_GOLDEN_DIR) + "/numbers.json");
-}
-
-#define REQUIRE_NUMBERS()                                       \
-  do {                                                          \
-    if (!golden_available())                                    \
-      GTEST_SKIP() << DEFOM_GOLDEN_DIR                          \
-          "/numbers.json not found (the golden folder ships "   \
-          "beside the checkout as ../shared/golden); skipping"; \
-  } while (0)
 
 TEST(NumpyRandom, Mt19937FirstOutputsOfInitGenrand) {
   // The reference MT19937 (init_genrand(5489)) first outputs, as numpy's seed(5489) gives them.
@@ -50,7 +39,7 @@ TEST(NumpyRandom, SeedingEqualsStdMt19937) {
 }
 
 TEST(NumpyRandom, PermutationOf10MatchesNumpy) {
-  REQUIRE_NUMBERS();
+  DEFOM_REQUIRE_GOLDEN();
   const auto t = golden_numbers().at("things_test_val_subset");
   const auto expected = t.at("permutation_of_10").get<std::vector<std::int64_t>>();
   NumpyRandomState rs(1000);
@@ -58,7 +47,7 @@ TEST(NumpyRandom, PermutationOf10MatchesNumpy) {
 }
 
 TEST(NumpyRandom, ThingsFirst400MatchNumpy) {
-  REQUIRE_NUMBERS();
+  DEFOM_REQUIRE_GOLDEN();
   const auto t = golden_numbers().at("things_test_val_subset");
   const auto n = t.at("N").get<std::int64_t>();
   const auto first = t.at("first_400").get<std::vector<std::int64_t>>();

@@ -19,6 +19,7 @@
 #include <string>
 #include <vector>
 
+#include "golden_dir.h"
 #include "io/checkpoint.h"
 
 namespace fs = std::filesystem;
@@ -403,8 +404,8 @@ TEST_F(CheckpointTest, MaliciousGlobalsRefused) {
 // Golden files: plain dicts of float32 tensors, also readable by torch::pickle_load.
 
 TEST_F(CheckpointTest, GoldenFilesMatchPickleLoad) {
-  const std::string golden = DEFOM_GOLDEN_DIR;
-  if (!fs::is_directory(golden)) GTEST_SKIP() << "golden folder " << golden << " is absent";
+  DEFOM_REQUIRE_GOLDEN();
+  const std::string golden = defom::testing::golden_dir();
   int files = 0;
   for (const auto& entry : fs::directory_iterator(golden)) {
     if (entry.path().extension() != ".pt") continue;
