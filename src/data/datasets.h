@@ -31,12 +31,13 @@
 // root + split convention "KITTI" + "12"/"15").
 //
 // Valid masks produced by load_sample (the evaluation and the loss apply their own bounds):
-//   PFM: finite (dense) / finite and > 0 (sparse); PNG16 KITTI/InStereo2K and PNG8: value > 0;
-//   CREStereo PNG16 (dense, the reference gives no mask): all ones; Sintel: disparity > 0 and
-//   occlusion mask == 0 (reference readDispSintelStereo); VKITTI2: 0 < depth < 655 m (disp set
-//   to 0 elsewhere, as the reference); Falling Things, TartanAir, 3D Ken Burns (depth -> disp):
-//   finite and > 0; Booster: finite and > 0. MiddEval3 training listings additionally require
-//   mask0nocc == 255 (SampleFiles::valid_nocc_only).
+//   PFM: finite (dense) / finite and < 1024 (sparse: ETH3D, Middlebury; the reference's
+//   `valid = disp < 1024` for readers without a mask, so 0 and negative values count); PNG16
+//   KITTI/InStereo2K and PNG8: value > 0; CREStereo PNG16 (dense, the reference gives no mask): all
+//   ones; Sintel: disparity > 0 and occlusion mask == 0 (reference readDispSintelStereo); VKITTI2:
+//   0 < depth < 655 m (disp set to 0 elsewhere, as the reference); Falling Things, TartanAir, 3D
+//   Ken Burns (depth -> disp): finite and > 0; Booster: finite and > 0. MiddEval3 training listings
+//   additionally require mask0nocc == 255 (SampleFiles::valid_nocc_only).
 // Note: for dense sets the reference recomputes valid = |disp| < 512 after augmentation and
 // ignores the reader's mask; that is the loader's business.
 #pragma once

@@ -153,7 +153,10 @@ cv::Mat decode_unchecked(const std::string& path, DispEncoding enc, const Sample
       disp = io::read_pfm(path);
       if (disp.channels() != 1) bad_file(path, "expected a 1-channel (Pf) PFM disparity map");
       if (f.sparse) {
-        valid = finite_positive(disp);
+        // The reference's StereoDataset when the reader gives no mask (ETH3D, Middlebury):
+        // valid = disp < 1024, zero and negative values included; the evaluators' bounds come
+        // on top. -inf is refused as well (it would make every mean infinite).
+        valid = mask_where(disp, [](float d) { return std::isfinite(d) && d < 1024.0f; });
       } else {
         valid = mask_where(disp, [](float d) { return std::isfinite(d); });
       }

@@ -110,10 +110,22 @@ TEST(Decode, PfmDenseAndSparseValid) {
   EXPECT_EQ(at(valid, 0, 0), 1.0f);
   EXPECT_EQ(cv::countNonZero(valid), kW * kH - 2);
 
-  decode_disparity(t.path("d.pfm"), DispEncoding::Pfm,
-                   files_for(t, "d.pfm", DispEncoding::Pfm, true), &valid);
-  EXPECT_EQ(at(valid, 5, 6), 0.0f);  // sparse: also > 0
-  EXPECT_EQ(cv::countNonZero(valid), kW * kH - 3);
+  // Sparse: the reference's disp < 1024 (zero and negative values are valid), never non-finite.
+  d.at<float>(6, 7) = -3.5f;
+  d.at<float>(7, 8) = 1023.5f;
+  d.at<float>(8, 9) = 1024.0f;
+  d.at<float>(9, 10) = -kInf;
+  t.pfm("s.pfm", d);
+  decode_disparity(t.path("s.pfm"), DispEncoding::Pfm,
+                   files_for(t, "s.pfm", DispEncoding::Pfm, true), &valid);
+  EXPECT_EQ(at(valid, 5, 6), 1.0f);  // 0
+  EXPECT_EQ(at(valid, 6, 7), 1.0f);  // negative
+  EXPECT_EQ(at(valid, 7, 8), 1.0f);
+  EXPECT_EQ(at(valid, 8, 9), 0.0f);  // 1024
+  EXPECT_EQ(at(valid, 9, 10), 0.0f);
+  EXPECT_EQ(at(valid, 1, 2), 0.0f);
+  EXPECT_EQ(at(valid, 3, 4), 0.0f);
+  EXPECT_EQ(cv::countNonZero(valid), kW * kH - 4);
 }
 
 TEST(Decode, Png16Variants) {
