@@ -191,5 +191,8 @@ TEST(TestModeGoldenBf16, Batch2TestMode32IterationsWithinBound) {
   std::printf("bf16 vs fp32 reference: mean |d| %.4f px, max %.4f px (disparity range %.2f px)\n",
               epe, max_err, range);
   EXPECT_GT(epe, 0.0);  // it really ran in bf16
-  EXPECT_LT(epe, 0.05 * range);
+  // Measured: mean 0.4485 px, max 3.98 px with 2 threads (three runs alike), 0.4514 / 3.89 px
+  // with 1 thread. Bounded at about twice that, so a real regression shows (range 112 px).
+  EXPECT_LE(epe, 1.0);
+  EXPECT_LE(max_err, 6.0);
 }
