@@ -320,7 +320,8 @@ Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options
                                 ": no defomencoder.depth_anything.* weights (a checkpoint of a "
                                 "variant without Depth Anything V2?)");
     }
-    auto report = models::load_state_dict(da, kept, /*strict=*/false, opts.ckpt);
+    // Checked before anything is copied (a refused checkpoint leaves the model as it was).
+    auto report = models::check_state_dict(da, kept, /*strict=*/false, opts.ckpt);
     if (opts.strict && !report.missing.empty()) {
       std::string keys;
       for (size_t i = 0; i < report.missing.size() && i < 8; ++i)
@@ -332,6 +333,7 @@ Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options
                                 "without depth_head?):" +
                                 keys);
     }
+    models::load_state_dict(da, kept, /*strict=*/false, opts.ckpt);
     weights_ = opts.ckpt;
   } else {
     if (!fs::exists(cfg.dav2_checkpoint)) {

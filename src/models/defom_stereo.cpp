@@ -116,6 +116,16 @@ torch::Tensor DEFOMStereoImpl::upsample_disp(const torch::Tensor& disp,
   return up.permute({0, 1, 4, 2, 5, 3}).reshape({N, D, f * H, f * W});
 }
 
+namespace {
+std::string shape_string(at::IntArrayRef s) {
+  std::string o = "[";
+  for (size_t i = 0; i < s.size(); ++i) o += (i ? ", " : "") + std::to_string(s[i]);
+  return o + "]";
+}
+}  // namespace
+
+int64_t input_size_multiple(int n_downsample) { return int64_t{1} << (n_downsample + 2); }
+
 std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in,
                                                     const torch::Tensor& right_in, int iters,
                                                     int scale_iters, bool test_mode, Trace* trace) {
@@ -123,6 +133,22 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
     throw std::invalid_argument(
         "this model has no scale update block (model.scale_update: false); "
         "use scale_iters 0");
+  }
+  if (left_in.dim() != 4 || left_in.size(1) != 3 || left_in.sizes() != right_in.sizes()) {
+    throw std::invalid_argument(
+        "DEFOMStereo::forward: expected two (B, 3, H, W) images of one "
+        "size, got " +
+        shape_string(left_in.sizes()) + " and " + shape_string(right_in.sizes()));
+  }
+  const int64_t need = input_size_multiple(cfg.n_downsample);
+  if (left_in.size(2) % need != 0 || left_in.size(3) % need != 0) {
+    // Otherwise the encoders' maps do not line up and the initial disparity is silently wrong.
+    throw std::invalid_argument(
+        "DEFOMStereo::forward: input size " + std::to_string(left_in.size(2)) + "x" +
+        std::to_string(left_in.size(3)) + " (HxW) is not a multiple of " + std::to_string(need) +
+        " in both dimensions, as n_downsample " + std::to_string(cfg.n_downsample) +
+        " and the encoders need (1/" + std::to_string(need / 4) + " to 1/" + std::to_string(need) +
+        " resolution); pad the images first with InputPadder (divis_by 32, as the reference)");
   }
   const auto fmt =
       channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;

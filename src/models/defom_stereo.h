@@ -25,10 +25,16 @@ struct StageTimes {
   void add(const std::string& stage, double s) { seconds[stage] += s; }
 };
 
+// What forward() needs of the input height and width: the context encoder and the DPT context
+// maps work at 1/2^n_downsample, half and a quarter of that (2^(n_downsample+2): 16 for the
+// reference's n_downsample 2); any other size gives maps that do not line up.
+int64_t input_size_multiple(int n_downsample);
+
 struct DEFOMStereoImpl : torch::nn::Module {
   explicit DEFOMStereoImpl(const ModelConfig& cfg);
 
-  // left/right: (B, 3, H, W) RGB 0..255, H and W multiples of 32 (pad first).
+  // left/right: (B, 3, H, W) RGB 0..255, H and W multiples of input_size_multiple() (pad with
+  // InputPadder first: the reference pads to 32); other sizes are an std::invalid_argument.
   // Returns every iteration's upsampled disparity, or only the last in test mode.
   // The first `scale_iters` iterations are scale updates, the rest delta updates.
   std::vector<torch::Tensor> forward(const torch::Tensor& left, const torch::Tensor& right,

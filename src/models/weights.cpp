@@ -32,24 +32,43 @@ io::StateDict state_dict(const torch::nn::Module& module) {
   return sd;
 }
 
-LoadReport load_state_dict(torch::nn::Module& module, const io::StateDict& sd, bool strict,
-                           const std::string& origin) {
-  std::map<std::string, torch::Tensor> targets;
+namespace {
+
+// The module's tensors by key, and their order (the state dict's).
+struct Targets {
+  std::map<std::string, torch::Tensor> by_key;
   std::vector<std::string> order;
-  for (auto& p : module.named_parameters(true)) {
-    targets[p.key()] = p.value();
-    order.push_back(p.key());
+};
+
+Targets targets_of(const torch::nn::Module& module) {
+  Targets t;
+  for (const auto& p : module.named_parameters(true)) {
+    t.by_key[p.key()] = p.value();
+    t.order.push_back(p.key());
   }
-  for (auto& b : module.named_buffers(true)) {
-    targets[b.key()] = b.value();
-    order.push_back(b.key());
+  for (const auto& b : module.named_buffers(true)) {
+    t.by_key[b.key()] = b.value();
+    t.order.push_back(b.key());
   }
+  return t;
+}
+
+// A value may go into a target of the same kind: floating into floating (any precision: the
+// authors' files may be fp16), integral into integral (BatchNorm's num_batches_tracked).
+bool dtype_fits(const torch::Tensor& target, const torch::Tensor& value) {
+  if (value.is_complex() || value.scalar_type() == torch::kBool) return false;
+  if (target.is_floating_point()) return value.is_floating_point();
+  return !value.is_floating_point();
+}
+
+LoadReport check_against(const Targets& t, const io::StateDict& sd, bool strict,
+                         const std::string& origin) {
   LoadReport report;
   std::set<std::string> seen;
-  std::vector<std::string> mismatched;
+  std::vector<std::string> mismatched, wrong_dtype, non_finite;
   for (const auto& [key, value] : sd) {
-    auto it = targets.find(key);
-    if (it == targets.end()) {
+    auto it = t.by_key.find(key);
+    if (it == t.by_key.end()) {
       report.unexpected.push_back(key);
       continue;
     }
@@ -57,9 +76,15 @@ LoadReport load_state_dict(torch::nn::Module& module, const io::StateDict& sd, b
     if (it->second.sizes() != value.sizes()) {
       mismatched.push_back(key + ": checkpoint " + shape_str(value.sizes()) + ", model " +
                            shape_str(it->second.sizes()));
+    } else if (!dtype_fits(it->second, value)) {
+      wrong_dtype.push_back(key + ": checkpoint " +
+                            std::string(c10::toString(value.scalar_type())) + ", model " +
+                            std::string(c10::toString(it->second.scalar_type())));
+    } else if (value.is_floating_point() && !torch::isfinite(value).all().item<bool>()) {
+      non_finite.push_back(key);
     }
   }
-  for (const auto& key : order) {
+  for (const auto& key : t.order) {
     if (!seen.count(key)) report.missing.push_back(key);
   }
   if (!mismatched.empty()) {
@@ -67,6 +92,14 @@ LoadReport load_state_dict(torch::nn::Module& module, const io::StateDict& sd, b
                               " tensor(s) have the wrong shape (is this checkpoint for another "
                               "model variant or encoder?):" +
                               key_list(mismatched));
+  }
+  if (!wrong_dtype.empty()) {
+    throw io::CheckpointError(origin + ": " + std::to_string(wrong_dtype.size()) +
+                              " tensor(s) have the wrong element type:" + key_list(wrong_dtype));
+  }
+  if (!non_finite.empty()) {
+    throw io::CheckpointError(origin + ": " + std::to_string(non_finite.size()) +
+                              " tensor(s) contain NaN or infinity:" + key_list(non_finite));
   }
   if (strict && (!report.missing.empty() || !report.unexpected.empty())) {
     std::ostringstream msg;
@@ -79,13 +112,26 @@ LoadReport load_state_dict(torch::nn::Module& module, const io::StateDict& sd, b
     }
     throw io::CheckpointError(msg.str());
   }
+  return report;
+}
+
+}  // namespace
+
+LoadReport check_state_dict(const torch::nn::Module& module, const io::StateDict& sd, bool strict,
+                            const std::string& origin) {
+  return check_against(targets_of(module), sd, strict, origin);
+}
+
+LoadReport load_state_dict(torch::nn::Module& module, const io::StateDict& sd, bool strict,
+                           const std::string& origin) {
+  // All-or-nothing: every tensor is checked before the first is copied, so a refused file
+  // leaves the model exactly as it was.
+  const Targets t = targets_of(module);
+  LoadReport report = check_against(t, sd, strict, origin);
   torch::NoGradGuard ng;
   for (const auto& [key, value] : sd) {
-    auto it = targets.find(key);
-    if (it == targets.end()) continue;
-    if (value.is_floating_point() && !torch::isfinite(value).all().item<bool>()) {
-      throw io::CheckpointError(origin + ": tensor " + key + " contains NaN or infinity");
-    }
+    auto it = t.by_key.find(key);
+    if (it == t.by_key.end()) continue;
     it->second.copy_(value.to(it->second.scalar_type()));
     ++report.loaded;
   }
@@ -112,7 +158,8 @@ LoadReport load_dav2_checkpoint(DEFOMStereo& model, const std::string& path) {
       kept.emplace_back(key, value);
     }
   }
-  auto report = load_state_dict(da, kept, /*strict=*/false, path);
+  // Every rule is checked before anything is copied (a refused file changes nothing).
+  auto report = check_state_dict(da, kept, /*strict=*/false, path);
   if (!report.unexpected.empty()) {
     throw io::CheckpointError(path + ": not a Depth Anything V2 " + model->cfg.dinov2_encoder +
                               " checkpoint: unexpected key(s):" + key_list(report.unexpected));
@@ -126,6 +173,7 @@ LoadReport load_dav2_checkpoint(DEFOMStereo& model, const std::string& path) {
     throw io::CheckpointError(path +
                               ": Depth Anything V2 checkpoint lacks key(s):" + key_list(missing));
   }
+  report = load_state_dict(da, kept, /*strict=*/false, path);
   report.missing.clear();
   report.unexpected = skipped;  // reported, not an error: this variant has no depth_head
   return report;

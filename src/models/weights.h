@@ -21,12 +21,19 @@ struct LoadReport {
 // The model's state dict (parameters and buffers, reference key order and names).
 io::StateDict state_dict(const torch::nn::Module& module);
 
-// Copies `sd` into `module` (keys relative to `module`). A shape mismatch is always an error
-// naming the key and both shapes. With `strict`, any missing or unexpected key is an error
-// listing them. Values are converted to the parameter's dtype. Throws io::CheckpointError
-// whose message starts with `origin` (the file path).
+// Copies `sd` into `module` (keys relative to `module`), all or nothing: every tensor is
+// checked first and a refused `sd` leaves the module unchanged. Always errors: a wrong shape
+// (naming the key and both shapes), a wrong element type (floating for a floating tensor,
+// integral for an integral one; values are converted to the module's dtype) and NaN/infinity.
+// With `strict`, any missing or unexpected key is an error listing them. Throws
+// io::CheckpointError whose message starts with `origin` (the file path).
 LoadReport load_state_dict(torch::nn::Module& module, const io::StateDict& sd, bool strict,
                            const std::string& origin);
+
+// The checks of load_state_dict without copying anything (the report it would return, with
+// `loaded` 0): for callers with rules of their own to check before loading.
+LoadReport check_state_dict(const torch::nn::Module& module, const io::StateDict& sd, bool strict,
+                            const std::string& origin);
 
 // A full DEFOM-Stereo checkpoint (the authors' .pth or ours; {'model': ...} and `module.`
 // handled by io::load_state_dict).
