@@ -3,7 +3,6 @@
 // "did you mean" suggestions all walk it, so a new field needs one line there (and its checks).
 #include "io/config.h"
 
-#include <unistd.h>
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
@@ -20,6 +19,8 @@
 #include <set>
 #include <sstream>
 #include <variant>
+
+#include "util/atomic_file.h"
 
 namespace defom {
 namespace {
@@ -993,32 +994,10 @@ std::string to_yaml(const Config& cfg) {
 }
 
 void save_config(const Config& cfg, const std::string& path) {
-  const std::string text = to_yaml(cfg);
-  const fs::path target(path);
-  std::error_code ec;
-  if (target.has_parent_path()) {
-    fs::create_directories(target.parent_path(), ec);
-    if (ec)
-      fail("save_config: cannot create directory '" + target.parent_path().string() + "' for '" +
-           path + "': " + ec.message());
-  }
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-  std::FILE* f = std::fopen(tmp.c_str(), "wb");
-  if (!f)
-    fail("save_config: cannot write '" + tmp + "' (for '" + path + "'): " + std::strerror(errno));
-  const bool wrote = std::fwrite(text.data(), 1, text.size(), f) == text.size();
-  const bool flushed = std::fflush(f) == 0 && ::fsync(::fileno(f)) == 0;
-  const int saved_errno = errno;
-  const bool closed = std::fclose(f) == 0;
-  if (!wrote || !flushed || !closed) {
-    std::remove(tmp.c_str());
-    fail("save_config: error writing '" + tmp + "' (for '" + path +
-         "'): " + std::strerror(saved_errno));
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    const int err = errno;
-    std::remove(tmp.c_str());
-    fail("save_config: cannot rename '" + tmp + "' to '" + path + "': " + std::strerror(err));
+  try {
+    util::write_file_atomic(path, to_yaml(cfg));
+  } catch (const std::exception& e) {
+    fail(std::string("save_config: ") + e.what());  // the message names the path
   }
 }
 

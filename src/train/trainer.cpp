@@ -14,6 +14,7 @@
 #include "models/weights.h"
 #include "train/distributed.h"
 #include "train/schedule.h"
+#include "util/atomic_file.h"
 #include "util/run_log.h"
 #include "util/tfevents.h"
 
@@ -64,6 +65,7 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
   // Every rank seeds alike (the reference's seed_everything); rank 0's weights are broadcast.
   torch::manual_seed(static_cast<uint64_t>(cfg_.train.seed));
   model_ = models::DEFOMStereo(cfg_.model);
+  for (const auto& p : util::remove_stale_temporaries(run_dir())) log << "removed " << p << "\n";
   const bool has_latest = fs::exists(latest_path());
   if (opts_.resume && !has_latest) {
     throw std::invalid_argument("--resume: no " + latest_path() + " to resume from");

@@ -1,5 +1,7 @@
 #include "util/atomic_file.h"
 
+#include <fcntl.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -7,6 +9,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <regex>
 #include <stdexcept>
 #include <system_error>
 
@@ -21,6 +24,17 @@ std::atomic<unsigned long long> g_seq{0};
 void remove_quietly(const std::string& p) {
   std::error_code ec;
   fs::remove(p, ec);
+}
+
+// fsync of `path` (a file or a directory) opened read-only. Returns 0 or the errno.
+int sync_path(const std::string& path, bool directory) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC | (directory ? O_DIRECTORY : 0));
+  if (fd < 0) return errno;
+  int err = ::fsync(fd) == 0 ? 0 : errno;
+  // Some file systems cannot sync a directory (EINVAL): nothing more can be done there.
+  if (directory && err == EINVAL) err = 0;
+  if (::close(fd) != 0 && err == 0) err = errno;
+  return err;
 }
 
 }  // namespace
@@ -59,11 +73,52 @@ void write_file_atomic(const std::string& path,
     remove_quietly(tmp);
     throw std::runtime_error(path + ": write failed: the writer did not create '" + tmp + "'");
   }
+  // The data reaches the disk before the name points at it.
+  if (const int err = sync_path(tmp, false); err != 0) {
+    remove_quietly(tmp);
+    throw std::runtime_error(path + ": cannot sync '" + tmp + "': " + std::strerror(err));
+  }
   if (std::rename(tmp.c_str(), path.c_str()) != 0) {
     const int err = errno;
     remove_quietly(tmp);
     throw std::runtime_error(path + ": cannot rename '" + tmp + "' over it: " + std::strerror(err));
   }
+  // And the rename itself (the directory entry) is durable.
+  const std::string dir = parent.empty() ? std::string(".") : parent.string();
+  if (const int err = sync_path(dir, true); err != 0) {
+    throw std::runtime_error(path + ": written, but its directory '" + dir +
+                             "' cannot be synced: " + std::strerror(err));
+  }
+}
+
+long temp_file_pid(const std::string& file_name) {
+  // <stem>.tmp.<pid>.<seq><ext>, <ext> = "" or "." without further dots (path::extension).
+  static const std::regex pattern(R"(^.*\.tmp\.([0-9]{1,9})\.[0-9]+(\.[^.]*)?$)");
+  std::smatch m;
+  if (!std::regex_match(file_name, m, pattern)) return -1;
+  return std::stol(m[1].str());
+}
+
+bool process_alive(long pid) {
+  if (pid <= 0) return false;
+  if (::kill(static_cast<pid_t>(pid), 0) == 0) return true;
+  return errno == EPERM;  // exists, owned by another user
+}
+
+std::vector<std::string> remove_stale_temporaries(const std::string& dir) {
+  std::vector<std::string> removed;
+  std::error_code ec;
+  fs::directory_iterator it(dir, ec);
+  if (ec) return removed;
+  for (const auto& entry : it) {
+    std::error_code type_ec;
+    if (!entry.is_regular_file(type_ec)) continue;
+    const long pid = temp_file_pid(entry.path().filename().string());
+    if (pid <= 0 || pid == static_cast<long>(::getpid()) || process_alive(pid)) continue;
+    std::error_code rm_ec;
+    if (fs::remove(entry.path(), rm_ec)) removed.push_back(entry.path().string());
+  }
+  return removed;
 }
 
 void write_file_atomic(const std::string& path, const std::string& bytes) {

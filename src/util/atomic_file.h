@@ -7,12 +7,16 @@
 // (e.g. `out.png` -> `out.tmp.1234.0.png`), because writers such as cv::imwrite pick the
 // codec from the extension; <seq> is a per-process counter so that two threads writing the
 // same target never share a temporary file. Parent directories are created as needed.
-// On any failure the temporary file is removed and an exception is thrown; an existing file
-// at the target path is left untouched.
+// The temporary is fsync'ed before the rename and its directory after it, so that a power loss
+// leaves either the old file or the complete new one under the final name, never a truncated
+// one. On any failure the temporary file is removed and an exception is thrown; an existing
+// file at the target path is left untouched. A writer killed mid-write (SIGKILL, OOM) leaves its
+// temporary behind: remove_stale_temporaries() clears those at the next start.
 #pragma once
 
 #include <functional>
 #include <string>
+#include <vector>
 
 namespace defom::util {
 
@@ -29,5 +33,18 @@ void write_file_atomic(const std::string& path,
 // A fresh temporary name in the directory of `path`, as write_file_atomic uses (each call
 // returns a new name; exposed for tests and tools).
 std::string atomic_temp_path(const std::string& path);
+
+// The process id in the name of a temporary of write_file_atomic (`<stem>.tmp.<pid>.<seq><ext>`,
+// a file name without directories), or -1 when `file_name` is not one.
+long temp_file_pid(const std::string& file_name);
+
+// Whether process `pid` exists (it may belong to another user). False for pid <= 0.
+bool process_alive(long pid);
+
+// Removes the temporaries that killed writers left in directory `dir` (not recursive): files
+// named as write_file_atomic names them whose process is no longer alive. Temporaries of this
+// process or of any other live process (a concurrent writer) are kept. Returns the paths
+// removed; a missing or unreadable directory removes nothing.
+std::vector<std::string> remove_stale_temporaries(const std::string& dir);
 
 }  // namespace defom::util

@@ -107,6 +107,7 @@ TEST(KillDuringCheckpoint, PreviousLatestCheckpointSurvivesAndResumes) {
 
   int64_t last_step = 0;  // step recorded in latest.pth after the previous kill
   int mid_write_kills = 0;
+  std::string stale;  // the temporary the previous kill left behind, if any
   constexpr int kRounds = 3;
   for (int round = 0; round < kRounds; ++round) {
     std::vector<std::string> args = {"--config", cfg_path, "--no-validation", "--threads", "1"};
@@ -124,6 +125,14 @@ TEST(KillDuringCheckpoint, PreviousLatestCheckpointSurvivesAndResumes) {
         FAIL() << "defom_train exited early (round " << round << ")\n" << log_text();
       temp = find_latest_temp(run_dir, pid);
       if (!temp.empty()) {
+        // The resumed run started by removing the dead writer's temporary.
+        if (!stale.empty()) {
+          EXPECT_FALSE(fs::exists(stale)) << stale << " survived the restart";
+          EXPECT_NE(defom::testing::slurp(log).find(fs::path(stale).filename().string()),
+                    std::string::npos)
+              << log_text();
+          stale.clear();
+        }
         if (!need_previous_save) {
           ::kill(pid, SIGKILL);
           break;
@@ -168,9 +177,11 @@ TEST(KillDuringCheckpoint, PreviousLatestCheckpointSurvivesAndResumes) {
     if (mid_write && fs::file_size(temp) < fs::file_size(latest)) {
       EXPECT_THROW(io::load_pickle_file(temp), io::CheckpointError);
     }
-    std::error_code ec;
-    if (!temp.empty()) fs::remove(temp, ec);  // keep the disk use of the test bounded
+    // The next start must remove it (checked above); the last one is removed here.
+    if (mid_write) stale = temp;
   }
+  std::error_code ec;
+  if (!stale.empty()) fs::remove(stale, ec);
   EXPECT_GE(mid_write_kills, 1) << "no kill landed inside a checkpoint write";
   // The resumed runs continued from the surviving checkpoint.
   EXPECT_NE(defom::testing::slurp(log).find("resumed " + latest), std::string::npos) << log_text();
