@@ -27,9 +27,9 @@ int main(int argc, char** argv) {
   std::string res, root, on_error = "stop", sweep_dir, ckpt_dir, table_out;
   int threads = 0, valid_iters = -1, scale_iters = -1;
   bool submit = false, dav2_affine = false;
-  app.add_option(
-         "--dataset", datasets,
-         "things | kitti12 | kitti15 | middlebury | eth3d (repeatable; default eval.datasets)")
+  app.add_option("--dataset", datasets,
+                 "things | kitti12 | kitti15 | middlebury | eth3d | custom:<name> of data.custom "
+                 "(repeatable; default eval.datasets)")
       ->delimiter(',');
   app.add_option("--res", res,
                  "Middlebury resolution: full | half | quarter (default eval.middlebury_res)");

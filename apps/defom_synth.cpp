@@ -45,6 +45,12 @@ int main(int argc, char** argv) {
   app.add_flag("--no-final", no_final,
                "write no frames_finalpass (make_sceneflow with pass \"\" and things need it)");
   app.add_flag("--overwrite", o.overwrite, "replace an earlier defom_synth output in --out");
+  app.add_option("--layout", o.layout,
+                 "sceneflow (the Scene Flow tree) | list (<out>/{train,test}/{left,right,"
+                 "disparity}/ with the list files <out>/train.txt and test.txt of a custom "
+                 "dataset, data.custom.<name>.list; the same scenes, final pass)")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"sceneflow", "list"}));
   CLI11_PARSE(app, argc, argv);
   try {
     int h = 0, w = 0;
@@ -59,6 +65,14 @@ int main(int argc, char** argv) {
     if (no_photos) o.texture_dir.clear();
     const defom::data::SynthReport r = defom::data::generate_synthetic(o, &std::cerr);
     const int total = r.things_train + r.monkaa + r.driving + r.things_test;
+    if (o.layout == "list") {
+      std::cout << "defom_synth: wrote " << total << " pairs (" << r.out
+                << "/train.txt: " << r.things_train + r.monkaa + r.driving << ", " << r.out
+                << "/test.txt: " << r.things_test << "; " << r.files
+                << " files)\n  disparity range [" << r.min_disp << ", " << r.max_disp << "] px, "
+                << r.seconds << " s\n";
+      return 0;
+    }
     std::cout << "defom_synth: wrote " << total << " pairs (" << r.things_train
               << " FlyingThings3D TRAIN, " << r.monkaa << " Monkaa, " << r.driving << " Driving, "
               << r.things_test << " FlyingThings3D TEST; " << r.files << " files) to " << r.out

@@ -69,16 +69,18 @@ int main(int argc, char** argv) {
     if (dist.enabled()) {
       group = std::make_shared<defom::train::Distributed>(dist);
       topts.dist = group;
-      if (!group->is_main()) no_validation = true;  // rank 0 validates alone
     }
-    if (!no_validation && !cfg.eval.datasets.empty()) {
-      // Validation on the first evaluation set, if it is there.
-      const auto& name = cfg.eval.datasets.front();
+    if (!no_validation && (!cfg.train.val_dataset.empty() || !cfg.eval.datasets.empty())) {
+      // Validation on train.val_dataset, else on the first evaluation set, if it is there.
+      const auto& name =
+          cfg.train.val_dataset.empty() ? cfg.eval.datasets.front() : cfg.train.val_dataset;
       try {
         topts.validation = defom::data::make_eval_dataset(name, cfg.data, cfg.eval.middlebury_res);
         topts.validation_protocol =
-            name == "middlebury" ? "middlebury_" + cfg.eval.middlebury_res : name;
+            defom::eval::protocol_for_dataset(name, cfg.data, cfg.eval.middlebury_res);
       } catch (const std::exception& e) {
+        // An explicitly chosen validation set must be there; the default one may be absent.
+        if (!cfg.train.val_dataset.empty()) throw;
         std::cerr << "defom_train: warning: no validation (" << e.what() << ")\n";
       }
     }

@@ -30,6 +30,9 @@ enum class DispEncoding {
   TartanAirNpy,        // depth .npy, disp = 80/depth
   BoosterNpy,          // disparity .npy
   KenBurnsExr,         // EXR depth + metadata (baseline, focal)
+  Exr,                 // custom sets: EXR disparity (first channel), as PFM for validity
+  Depth,               // custom sets: depth map (.png 16-bit, .npy, .pfm, .exr by extension),
+                       // disp = SampleFiles::depth_to_disp / value
 };
 
 // One sample's files, as listed.
@@ -47,6 +50,9 @@ struct SampleFiles {
   bool sparse = false;  // the listing dataset's sparse() (selects the augmentor per sample)
   bool valid_nocc_only = false;  // valid also requires mask == 255 (MiddEval3 training, as the
                                  // reference's readDispMiddlebury; evaluation listings keep it off)
+  bool valid_mask_nonzero = false;  // custom sets, mask_use valid: valid also requires mask != 0
+                                    // (the mask is then not kept in StereoSample::mask)
+  double depth_to_disp = 0.0;       // DispEncoding::Depth: fx * baseline * depth_scale
 };
 
 // One decoded sample. Images are CV_32FC3 RGB 0..255; disparities CV_32FC1, positive, in pixels.

@@ -212,6 +212,12 @@ std::unique_ptr<StereoDataset> make_3dkenburns(const std::string& root);
 //   Camera_1/rgb_<n>.jpg, GT frames/depth/Camera_0/depth_<n>.png (+ Camera_1). Dense.
 std::unique_ptr<StereoDataset> make_vkitti2(const std::string& root);
 
+// A user dataset (io/config.h CustomDatasetConfig) named `name` (custom:<name>): the samples of
+// its list file (in the file's order) or of its globs (sorted, paired by order). Listing errors
+// name the list file and line, or the glob and the first unmatched file.
+std::unique_ptr<StereoDataset> make_custom_dataset(const std::string& name,
+                                                   const CustomDatasetConfig& cfg);
+
 // ---- by name -----------------------------------------------------------------------------------
 
 // Root key and default folder of a dataset name (table above); DatasetError for unknown names.
@@ -219,7 +225,8 @@ std::string dataset_root_key(const std::string& name);
 std::string default_dataset_folder(const std::string& name);
 std::string resolve_dataset_root(const std::string& name, const DataConfig& data);
 
-// Any name of known_train_datasets() or known_eval_datasets(). "middlebury" resolves to
+// Any name of known_train_datasets() or known_eval_datasets(), or custom:<name> of data.custom.
+// "middlebury" resolves to
 // middlebury_<opts.middlebury_res>; "things" = make_things_test(pass or "final",
 // opts.things_subset); MiddEval3 honours opts.evaluation (official scene list, valid).
 std::unique_ptr<StereoDataset> make_dataset(const std::string& name, const DataConfig& data,

@@ -1,4 +1,5 @@
 // Decoding of the ground-truth encodings and of one listed sample (datasets.h).
+#include <cctype>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -130,6 +131,22 @@ cv::Mat to_float32(const cv::Mat& m) {
   return out;
 }
 
+std::string lower_extension(const std::string& path) {
+  std::string ext = std::filesystem::path(path).extension().string();
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return ext;
+}
+
+// The first channel of an EXR file (OpenCV's OpenEXR codec, enabled on first use).
+cv::Mat read_exr_first_channel(const std::string& path) {
+  ensure_openexr_enabled();
+  const cv::Mat raw = imread_or_throw(path, cv::IMREAD_ANYDEPTH | cv::IMREAD_ANYCOLOR);
+  if (raw.channels() == 1) return raw;
+  cv::Mat first;
+  cv::extractChannel(raw, first, 0);
+  return first;
+}
+
 // d = k / depth, computed in double, stored as float (depth 0 -> inf, as numpy).
 cv::Mat inverse_times(const cv::Mat& depth, double k) {
   cv::Mat d64;
@@ -238,6 +255,37 @@ cv::Mat decode_unchecked(const std::string& path, DispEncoding enc, const Sample
       disp = to_float32(read_npy(path));
       valid = finite_positive(disp);
       break;
+    case DispEncoding::Exr: {
+      disp = to_float32(read_exr_first_channel(path));
+      if (f.sparse) {
+        valid = finite_positive(disp);
+      } else {
+        valid = mask_where(disp, [](float d) { return std::isfinite(d); });
+      }
+      break;
+    }
+    case DispEncoding::Depth: {
+      if (!(f.depth_to_disp > 0)) bad_file(path, "no depth-to-disparity factor given");
+      const std::string ext = lower_extension(path);
+      cv::Mat depth;
+      if (ext == ".png") {
+        depth = read_u16_gray(path, "depth map");
+      } else if (ext == ".npy") {
+        depth = read_npy(path);
+      } else if (ext == ".pfm") {
+        depth = io::read_pfm(path);
+        if (depth.channels() != 1) bad_file(path, "expected a 1-channel (Pf) PFM depth map");
+      } else if (ext == ".exr") {
+        depth = read_exr_first_channel(path);
+      } else {
+        bad_file(path, "unknown depth file type '" + ext +
+                           "' (expected .png (16-bit), .npy, .pfm or .exr)");
+      }
+      // Depth 0 (no measurement) gives inf, negative depth a negative disparity: both invalid.
+      disp = inverse_times(depth, f.depth_to_disp);
+      valid = finite_positive(disp);
+      break;
+    }
     case DispEncoding::KenBurnsExr: {
       if (f.meta.empty()) bad_file(path, "no -meta.json given for the 3D Ken Burns depth");
       const double fov = kenburns_fov_degrees(f.meta);
@@ -458,6 +506,10 @@ StereoSample load_sample(const SampleFiles& f) {
     }
     check_size(f, s.left, f.left, s.mask, f.mask);
     if (f.valid_nocc_only && !s.valid.empty()) s.valid.setTo(0.0f, s.mask != 255.0f);
+    if (f.valid_mask_nonzero) {
+      if (!s.valid.empty()) s.valid.setTo(0.0f, s.mask == 0.0f);
+      s.mask = cv::Mat();  // a validity mask, not an evaluation region
+    }
   }
   return s;
 }

@@ -141,6 +141,17 @@ std::unique_ptr<StereoDataset> make_dataset(const std::string& name, const DataC
   if (name == "middlebury") {
     return make_dataset("middlebury_" + opts.middlebury_res, data, opts);
   }
+  if (is_custom_dataset(name)) {
+    const auto it = data.custom.find(custom_dataset_key(name));
+    if (it == data.custom.end()) {
+      std::string declared;
+      for (const auto& kv : data.custom) declared += (declared.empty() ? "" : ", ") + kv.first;
+      throw DatasetError("unknown dataset '" + name + "': declare it as data.custom." +
+                         custom_dataset_key(name) +
+                         " (declared: " + (declared.empty() ? "none" : declared) + ")");
+    }
+    return make_custom_dataset(name, it->second);
+  }
   const std::string root = resolve_dataset_root(name, data);  // throws for unknown names
   if (name == "sceneflow") return make_sceneflow(root, opts.pass, opts.split);
   if (name == "things") {

@@ -668,6 +668,7 @@ nlohmann::json marker_json(const SynthOptions& opts, const SynthCounts& n, bool 
   j["photometric"] = opts.photometric;
   j["final_pass"] = opts.final_pass;
   j["integer_disparity"] = opts.integer_disparity;
+  j["layout"] = opts.layout;
   j["min_objects"] = opts.min_objects;
   j["max_objects"] = opts.max_objects;
   j["frames_per_sequence"] = opts.frames_per_sequence;
@@ -854,22 +855,27 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   const std::vector<SynthPair> pairs = synthetic_layout(opts);
   const fs::path out(opts.out);
   const fs::path marker = out / "defom_synth.json";
+  if (opts.layout != "sceneflow" && opts.layout != "list")
+    throw std::invalid_argument("synth: unknown layout '" + opts.layout +
+                                "' (expected sceneflow or list)");
+  const bool list = opts.layout == "list";
+  const std::vector<std::string> subs =
+      list ? std::vector<std::string>{"train", "test", "train.txt", "test.txt"}
+           : std::vector<std::string>{"FlyingThings3D", "Monkaa", "Driving"};
   std::error_code ec;
   bool existing = false;
-  for (const char* sub : {"FlyingThings3D", "Monkaa", "Driving"}) {
-    existing = existing || fs::exists(out / sub, ec);
-  }
+  for (const std::string& sub : subs) existing = existing || fs::exists(out / sub, ec);
   if (existing) {
     if (!opts.overwrite) {
-      throw std::runtime_error("synth: " + opts.out +
-                               " already holds a Scene Flow tree; pass --overwrite to replace an "
-                               "earlier defom_synth output");
+      throw std::runtime_error("synth: " + opts.out + " already holds a " +
+                               (list ? "list layout" : "Scene Flow tree") +
+                               "; pass --overwrite to replace an earlier defom_synth output");
     }
     if (!fs::is_regular_file(marker, ec)) {
       throw std::runtime_error("synth: refusing to overwrite " + opts.out + ": no " +
                                marker.string() + " (not written by defom_synth)");
     }
-    for (const char* sub : {"FlyingThings3D", "Monkaa", "Driving"}) {
+    for (const std::string& sub : subs) {
       fs::remove_all(out / sub, ec);
       if (ec) throw std::runtime_error("synth: cannot remove " + (out / sub).string());
     }
@@ -897,6 +903,14 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   float dmax = -std::numeric_limits<float>::infinity();
   const std::size_t step = std::max<std::size_t>(1, pairs.size() / 20);
   const std::string root = out.string();
+  // The list layout: pair i's split and its index there (generation order).
+  const std::size_t n_train =
+      static_cast<std::size_t>(counts.things_train + counts.monkaa + counts.driving);
+  auto list_path = [&](std::size_t i, const char* what, const char* ext) {
+    char k[16];
+    std::snprintf(k, sizeof k, "%06zu", i < n_train ? i : i - n_train);
+    return std::string(i < n_train ? "train/" : "test/") + what + "/" + k + ext;
+  };
 
   auto work = [&]() {
     float lmin = std::numeric_limits<float>::infinity();
@@ -914,6 +928,24 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
           lmax = std::max(lmax, static_cast<float>(hi));
         }
         cv::Mat u8;
+        if (list) {
+          // One pass: the final one (what defom_eval's things evaluates) unless it is off.
+          if (opts.final_pass) {
+            Rng frng(scene_seed(opts.seed, p.part, p.index, 2));
+            final_pass(frng, s.left, s.right);
+          }
+          s.left.convertTo(u8, CV_8U);
+          io::write_image_rgb(root + "/" + list_path(i, "left", ".png"), u8);
+          s.right.convertTo(u8, CV_8U);
+          io::write_image_rgb(root + "/" + list_path(i, "right", ".png"), u8);
+          io::write_pfm(root + "/" + list_path(i, "disparity", ".pfm"), s.disp_left);
+          const std::size_t k = done.fetch_add(1) + 1;
+          if (progress && (k % step == 0 || k == pairs.size())) {
+            std::lock_guard<std::mutex> lock(mu);
+            *progress << "synth: " << k << "/" << pairs.size() << " pairs" << std::endl;
+          }
+          continue;
+        }
         s.left.convertTo(u8, CV_8U);
         io::write_image_rgb(root + "/" + p.image("clean", "left"), u8);
         s.right.convertTo(u8, CV_8U);
@@ -957,6 +989,17 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   work();
   for (std::thread& t : pool) t.join();
   if (error) std::rethrow_exception(error);
+  if (list) {
+    // The lists last: an interrupted generation leaves none.
+    std::string train, test;
+    for (std::size_t i = 0; i < pairs.size(); ++i) {
+      (i < n_train ? train : test) += list_path(i, "left", ".png") + " " +
+                                      list_path(i, "right", ".png") + " " +
+                                      list_path(i, "disparity", ".pfm") + "\n";
+    }
+    util::write_file_atomic((out / "train.txt").string(), train);
+    util::write_file_atomic((out / "test.txt").string(), test);
+  }
 
   util::write_file_atomic(marker.string(), marker_json(opts, counts, true).dump(2) + "\n");
   SynthReport r;
@@ -966,7 +1009,7 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   r.driving = counts.driving;
   r.things_test = counts.things_test;
   r.textures = static_cast<int>(photos.size());
-  r.files = pairs.size() * (opts.final_pass ? 6 : 4);
+  r.files = pairs.size() * (list ? 3 : opts.final_pass ? 6 : 4);
   r.min_disp = pairs.empty() ? 0.0f : dmin;
   r.max_disp = pairs.empty() ? 0.0f : dmax;
   r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

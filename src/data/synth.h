@@ -82,6 +82,16 @@ struct SynthOptions {
   // Exactness check mode, not for training: every layer is fronto-parallel at an integer disparity,
   // so each left pixel's correspondent x - d falls on a right pixel centre.
   bool integer_disparity = false;
+  // "sceneflow" (the tree above) or "list": the custom-dataset list layout (io/config.h
+  // CustomDatasetConfig) with the same scenes, byte for byte:
+  //   <out>/{train,test}/{left,right}/<k>.png   the final pass (clean when final_pass is off),
+  //                                             k = 000000.. in generation order
+  //   <out>/{train,test}/disparity/<k>.pfm      left-view disparity
+  //   <out>/train.txt, <out>/test.txt           "train/left/<k>.png train/right/<k>.png
+  //                                             train/disparity/<k>.pfm" per line (written last)
+  // Train pairs are those of FlyingThings3D TRAIN, Monkaa and Driving in that order, test pairs
+  // those of FlyingThings3D TEST, so `test` equals make_sceneflow(out, "final", Split::Test).
+  std::string layout = "sceneflow";
 };
 
 struct SynthReport {

@@ -39,7 +39,7 @@ nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
   std::vector<DatasetSummary> summaries;
   for (const auto& name : opts.datasets) {
     const std::string protocol_name = name == "middlebury" ? "middlebury_" + opts.res : name;
-    auto protocol = protocol_by_name(protocol_name);
+    auto protocol = protocol_for_dataset(name, cfg.data, opts.res);
     auto dataset = data::make_eval_dataset(name, cfg.data, opts.res);
     log << "== " << protocol.display_name << ": " << dataset->size() << " images";
     if (opts.evaluate.limit >= 0 && static_cast<size_t>(opts.evaluate.limit) < dataset->size())
@@ -47,7 +47,12 @@ nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
     log << " (" << protocol.valid_rule() << ")\n";
     doc["dataset_order"].push_back(protocol_name);
     auto opts_ds = opts.evaluate;
-    if (!opts_ds.save_dir.empty()) opts_ds.save_dir += "/" + protocol_name;
+    if (!opts_ds.save_dir.empty()) {
+      // custom:<name> -> folder custom_<name>
+      std::string folder = protocol_name;
+      std::replace(folder.begin(), folder.end(), ':', '_');
+      opts_ds.save_dir += "/" + folder;
+    }
     auto result = evaluate_dataset(predictor, *dataset, protocol, opts_ds);
     auto summary = result.accumulator.summary();
     if (opts.evaluate.indetail && !summary.regions.empty()) log << summary.detail_line() << "\n";

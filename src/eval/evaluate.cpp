@@ -1,5 +1,6 @@
 #include "eval/evaluate.h"
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <iomanip>
@@ -77,14 +78,107 @@ std::vector<NamedMask> evaluation_regions(const data::StereoSample& s, const Pro
   return regions;
 }
 
+namespace {
+
+// ---- sharded evaluation: per-image results as a fixed-size record of doubles ------------------
+//
+// Every field is an integer count below 2^53 or a double copied as is, so a sum in which the
+// other ranks contribute zeros returns it bit for bit (-0.0 aside, which no field holds).
+
+// The region names evaluation_regions gives ("all" first).
+const std::vector<std::string>& region_vocabulary() {
+  static const std::vector<std::string> names = {"all", "occ", "noc", "textureless"};
+  return names;
+}
+constexpr size_t kRegionSlots = 4;  // all + up to three regions
+// used, name, status, pixels, nonfinite; the sums; has values, the values, has quantiles, them.
+constexpr size_t kRegionDoubles = 5 + kBadThresholds.size() + 3 + 2 + 1 + 1 +
+                                  kBadThresholds.size() + 3 + 1 + kQuantilePercents.size();
+constexpr size_t kImageHeader = 4;  // present, failed, runtime, region count
+constexpr size_t kImageDoubles = kImageHeader + kRegionSlots * kRegionDoubles;
+
+void encode_region(const std::string& name, const RegionResult& r, double* out) {
+  const auto& names = region_vocabulary();
+  const auto it = std::find(names.begin(), names.end(), name);
+  if (it == names.end())
+    throw std::logic_error("sharded evaluation: unknown region '" + name + "'");
+  size_t k = 0;
+  out[k++] = 1.0;  // slot used
+  out[k++] = static_cast<double>(it - names.begin());
+  out[k++] = static_cast<double>(r.status);
+  out[k++] = static_cast<double>(r.pixels);
+  out[k++] = static_cast<double>(r.nonfinite_predictions);
+  for (const auto c : r.sums.bad_counts) out[k++] = static_cast<double>(c);
+  out[k++] = static_cast<double>(r.sums.count);
+  out[k++] = static_cast<double>(r.sums.d1_count);
+  out[k++] = static_cast<double>(r.sums.protocol_bad_count);
+  out[k++] = r.sums.sum_err;
+  out[k++] = r.sums.sum_sq_err;
+  out[k++] = r.values ? 1.0 : 0.0;
+  if (r.values) {
+    const MetricValues& v = *r.values;
+    out[k++] = v.epe;
+    for (const double b : v.bad) out[k++] = b;
+    out[k++] = v.rms;
+    out[k++] = v.d1;
+    out[k++] = v.bad_protocol;
+    out[k++] = v.quantiles ? 1.0 : 0.0;
+    if (v.quantiles)
+      for (const double q : *v.quantiles) out[k++] = q;
+  }
+}
+
+std::pair<std::string, RegionResult> decode_region(const double* in) {
+  size_t k = 1;
+  const std::string name = region_vocabulary().at(static_cast<size_t>(in[k++]));
+  RegionResult r;
+  r.status = static_cast<RegionStatus>(static_cast<int>(in[k++]));
+  r.pixels = static_cast<std::int64_t>(in[k++]);
+  r.nonfinite_predictions = static_cast<std::int64_t>(in[k++]);
+  for (auto& c : r.sums.bad_counts) c = static_cast<std::int64_t>(in[k++]);
+  r.sums.count = static_cast<std::int64_t>(in[k++]);
+  r.sums.d1_count = static_cast<std::int64_t>(in[k++]);
+  r.sums.protocol_bad_count = static_cast<std::int64_t>(in[k++]);
+  r.sums.sum_err = in[k++];
+  r.sums.sum_sq_err = in[k++];
+  if (in[k++] != 0.0) {
+    MetricValues v;
+    v.epe = in[k++];
+    for (double& b : v.bad) b = in[k++];
+    v.rms = in[k++];
+    v.d1 = in[k++];
+    v.bad_protocol = in[k++];
+    if (in[k++] != 0.0) {
+      std::array<double, kQuantilePercents.size()> q{};
+      for (double& x : q) x = in[k++];
+      v.quantiles = q;
+    }
+    r.values = v;
+  }
+  return {name, r};
+}
+
+}  // namespace
+
 EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDataset& dataset,
                                 const Protocol& protocol, const EvaluateOptions& opts) {
   EvaluateResult result(protocol);
   const size_t n = opts.limit >= 0
                        ? std::min<size_t>(dataset.size(), static_cast<size_t>(opts.limit))
                        : dataset.size();
+  const Shard& shard = opts.shard;
+  const bool sharded = shard.count > 1;
+  if (sharded && (shard.rank < 0 || shard.rank >= shard.count || !shard.all_reduce_sum))
+    throw std::invalid_argument("evaluate_dataset: invalid shard (rank " +
+                                std::to_string(shard.rank) + " of " + std::to_string(shard.count) +
+                                ", all-reduce given: " + (shard.all_reduce_sum ? "yes" : "no") +
+                                ")");
+  // Sharded: this rank's images go into their slots of `records`; the others stay zero.
+  std::vector<double> records(sharded ? n * kImageDoubles : 0, 0.0);
   if (!opts.save_dir.empty()) fs::create_directories(opts.save_dir);
-  for (size_t i = 0; i < n; ++i) {
+  const size_t first = sharded ? static_cast<size_t>(shard.rank) : 0;
+  const size_t stride = sharded ? static_cast<size_t>(shard.count) : 1;
+  for (size_t i = first; i < n; i += stride) {
     const auto& files = dataset.sample(i);
     try {
       auto s = dataset.load(i);
@@ -94,7 +188,20 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
       const cv::Mat pred = predict_timed(predictor, s, files.left, &secs);
       const auto regions = evaluation_regions(s, protocol, opts.indetail);
       auto m = evaluate_image(pred, s.disp, s.valid, protocol, regions, files.left);
-      result.accumulator.add(m, secs);
+      if (sharded) {
+        if (m.regions.size() + 1 > kRegionSlots)
+          throw std::logic_error("sharded evaluation: too many regions");
+        double* rec = &records[i * kImageDoubles];
+        rec[0] = 1.0;
+        rec[2] = secs;
+        rec[3] = static_cast<double>(m.regions.size());
+        encode_region("all", m.all, rec + kImageHeader);
+        for (size_t k = 0; k < m.regions.size(); ++k)
+          encode_region(m.regions[k].first, m.regions[k].second,
+                        rec + kImageHeader + (k + 1) * kRegionDoubles);
+      } else {
+        result.accumulator.add(m, secs);
+      }
       if (opts.log && opts.per_image_lines) {
         auto& log = *opts.log;
         log << protocol.display_name << " " << (i + 1) << "/" << n << " " << files.left << ": ";
@@ -121,8 +228,31 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
       }
     } catch (const std::exception& e) {
       if (opts.stop_on_error) throw;
-      ++result.errors;
+      if (sharded) {
+        records[i * kImageDoubles] = 0.0;
+        records[i * kImageDoubles + 1] = 1.0;
+      } else {
+        ++result.errors;
+      }
       if (opts.log) *opts.log << "error: " << files.left << ": " << e.what() << " (skipped)\n";
+    }
+    if (shard.progress) shard.progress();
+  }
+  if (sharded) {
+    shard.all_reduce_sum(records);
+    if (records.size() != n * kImageDoubles)
+      throw std::logic_error("sharded evaluation: the all-reduce changed the record size");
+    for (size_t i = 0; i < n; ++i) {
+      const double* rec = &records[i * kImageDoubles];
+      if (rec[1] != 0.0) ++result.errors;
+      if (rec[0] == 0.0) continue;
+      ImageMetrics m;
+      m.name = dataset.sample(i).left;
+      m.all = decode_region(rec + kImageHeader).second;
+      const size_t regions = static_cast<size_t>(rec[3]);
+      for (size_t k = 0; k < regions && k + 1 < kRegionSlots; ++k)
+        m.regions.push_back(decode_region(rec + kImageHeader + (k + 1) * kRegionDoubles));
+      result.accumulator.add(m, rec[2]);
     }
   }
   if (opts.log) *opts.log << result.accumulator.summary().summary_line() << "\n" << std::flush;

@@ -9,6 +9,7 @@
 // tensor conversions, metrics and file writing are outside the timed span.
 #pragma once
 
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <ostream>
@@ -21,6 +22,19 @@
 
 namespace defom::eval {
 
+// Evaluation split over the ranks of a distributed run (validation during training): this
+// process evaluates the samples i with i % count == rank, the per-image results are exchanged
+// with all_reduce_sum (an elementwise sum over the ranks, in place: every rank fills only its
+// own images' slots, so each value arrives unchanged) and accumulated in index order. Every rank
+// then returns exactly what one process evaluating every sample returns (runtimes excepted: each
+// image is timed where it ran). `progress` is called after each of this rank's images.
+struct Shard {
+  int rank = 0;
+  int count = 1;
+  std::function<void()> progress;
+  std::function<void(std::vector<double>&)> all_reduce_sum;
+};
+
 struct EvaluateOptions {
   std::ostream* log = nullptr;  // per-image and summary lines; nullptr = silent
   bool per_image_lines = true;
@@ -28,6 +42,7 @@ struct EvaluateOptions {
   bool indetail = false;      // Middlebury regions: occluded, non-occluded, textureless
   bool stop_on_error = true;  // false: report a bad sample and continue
   int64_t limit = -1;         // evaluate only the first N samples (-1: all)
+  Shard shard;                // count > 1: this rank's share only (see Shard)
 };
 
 struct EvaluateResult {

@@ -354,6 +354,40 @@ Protocol protocol_by_name(const std::string& name) {
                               "middlebury_H, middlebury_Q or eth3d)");
 }
 
+Protocol custom_protocol(const std::string& name, const CustomDatasetConfig& cfg) {
+  Protocol p;
+  p.name = "custom";
+  p.display_name = name;
+  if (cfg.sparse) {
+    p.gt_greater_than = 0.0;  // KITTI: gt > 0
+    p.bad_threshold = 3.0;
+    if (cfg.max_disparity > 0) p.gt_less_than = cfg.max_disparity;
+  } else {
+    p.abs_gt = true;  // FlyingThings3D: |gt| < 192
+    p.gt_less_than = cfg.max_disparity > 0 ? cfg.max_disparity : 192.0;
+    p.bad_threshold = 1.0;
+  }
+  if (cfg.bad_threshold > 0) p.bad_threshold = cfg.bad_threshold;
+  p.bad_averaging = Averaging::kPooled;
+  char label[32];
+  std::snprintf(label, sizeof label, "Out%g", p.bad_threshold);
+  p.bad_label = label;
+  p.print_fps = true;
+  return p;
+}
+
+Protocol protocol_for_dataset(const std::string& name, const DataConfig& data,
+                              const std::string& middlebury_res) {
+  if (is_custom_dataset(name)) {
+    const auto it = data.custom.find(custom_dataset_key(name));
+    if (it == data.custom.end())
+      throw std::invalid_argument("unknown dataset '" + name + "': declare it as data.custom." +
+                                  custom_dataset_key(name));
+    return custom_protocol(name, it->second);
+  }
+  return protocol_by_name(name == "middlebury" ? "middlebury_" + middlebury_res : name);
+}
+
 // ---- per image ---------------------------------------------------------------------------
 
 ErrorSums& ErrorSums::operator+=(const ErrorSums& o) {

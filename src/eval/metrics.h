@@ -55,6 +55,8 @@
 #include <utility>
 #include <vector>
 
+#include "io/config.h"
+
 namespace defom::eval {
 
 // The fixed thresholds reported for every set (Bad 0.5/1/2/3/4), and the quantiles (percent).
@@ -111,6 +113,15 @@ Protocol eth3d_protocol();
 // By the reference's --datasets names: things, kitti12, kitti15, middlebury_F/H/Q, eth3d
 // (also kitti2012, kitti2015, middleburyF/H/Q, kitti = kitti15). std::invalid_argument else.
 Protocol protocol_by_name(const std::string& name);
+// A user dataset custom:<name> (data.custom.<name>): KITTI-like when sparse (valid gt > 0, Bad 3
+// pooled), Scene Flow-like when dense (|gt| < 192, Bad 1 pooled); the entry's bad_threshold and
+// max_disparity replace the defaults when set (> 0). EPE is the mean of per-image EPEs.
+Protocol custom_protocol(const std::string& name, const CustomDatasetConfig& cfg);
+// The protocol of any dataset name defom_eval and validation accept: protocol_by_name's names,
+// "middlebury" (at middlebury_res) and custom:<name> of data (std::invalid_argument if it is not
+// declared).
+Protocol protocol_for_dataset(const std::string& name, const DataConfig& data,
+                              const std::string& middlebury_res = "H");
 
 // ---- per image ---------------------------------------------------------------------------
 

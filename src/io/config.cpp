@@ -27,10 +27,12 @@ namespace {
 namespace fs = std::filesystem;
 
 using StringMap = std::map<std::string, std::string>;
-using Accessor = std::variant<std::string& (*)(Config&), int& (*)(Config&), double& (*)(Config&),
-                              bool& (*)(Config&), std::vector<int>& (*)(Config&),
-                              std::vector<double>& (*)(Config&),
-                              std::vector<std::string>& (*)(Config&), StringMap& (*)(Config&)>;
+using CustomMap = std::map<std::string, CustomDatasetConfig>;
+using Accessor =
+    std::variant<std::string& (*)(Config&), int& (*)(Config&), double& (*)(Config&),
+                 bool& (*)(Config&), std::vector<int>& (*)(Config&),
+                 std::vector<double>& (*)(Config&), std::vector<std::string>& (*)(Config&),
+                 StringMap& (*)(Config&), CustomMap& (*)(Config&)>;
 
 struct Field {
   const char* section;
@@ -94,16 +96,67 @@ const std::vector<Field>& fields() {
       DEFOM_FIELD(train, save_ckpt_freq),
       DEFOM_FIELD(train, log_freq),
       DEFOM_FIELD(train, dist_timeout_s),
+      DEFOM_FIELD(train, val_dataset),
       DEFOM_FIELD(eval, valid_iters),
       DEFOM_FIELD(eval, scale_iters),
       DEFOM_FIELD(eval, datasets),
       DEFOM_FIELD(eval, middlebury_res),
       DEFOM_FIELD(data, datasets_root),
       DEFOM_FIELD(data, roots),
+      DEFOM_FIELD(data, custom),
   };
   return table;
 }
 #undef DEFOM_FIELD
+
+// The keys of one data.custom.<name> entry, in printing order.
+using CustomMember = std::variant<std::string CustomDatasetConfig::*, bool CustomDatasetConfig::*,
+                                  double CustomDatasetConfig::*>;
+struct CustomField {
+  const char* name;
+  CustomMember member;
+};
+
+const std::vector<CustomField>& custom_fields() {
+  using C = CustomDatasetConfig;
+  static const std::vector<CustomField> table = {
+      {"list", &C::list},
+      {"left", &C::left},
+      {"right", &C::right},
+      {"gt", &C::gt},
+      {"mask", &C::mask},
+      {"disparity", &C::disparity},
+      {"sparse", &C::sparse},
+      {"depth_scale", &C::depth_scale},
+      {"fx", &C::fx},
+      {"baseline", &C::baseline},
+      {"mask_use", &C::mask_use},
+      {"bad_threshold", &C::bad_threshold},
+      {"max_disparity", &C::max_disparity},
+  };
+  return table;
+}
+
+const CustomField* find_custom_field(const std::string& name) {
+  for (const CustomField& f : custom_fields())
+    if (name == f.name) return &f;
+  return nullptr;
+}
+
+std::vector<std::string> custom_field_names() {
+  std::vector<std::string> names;
+  for (const CustomField& f : custom_fields()) names.push_back(f.name);
+  return names;
+}
+
+// Custom dataset names become part of keys (data.custom.<name>.<key>) and of dataset names
+// (custom:<name>): letters, digits, '_' and '-' only.
+bool valid_custom_name(const std::string& name) {
+  if (name.empty() || name.size() > 128) return false;
+  return std::all_of(name.begin(), name.end(), [](char ch) {
+    return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-';
+  });
+}
 
 const std::vector<std::string>& section_names() {
   static const std::vector<std::string> names = {"model", "train", "eval", "data"};
@@ -330,6 +383,88 @@ void merge_roots(Config& cfg, const YAML::Node& value, const Source& src, const 
   }
 }
 
+std::string scalar_key(const YAML::Node& key, const Source& src, const std::string& context) {
+  if (!key.IsScalar())
+    fail(where(src, key.Mark()) + ": " + context + " keys must be plain names, got " +
+         describe(key));
+  return key.Scalar();
+}
+
+// Sets one key of a data.custom entry (creating the entry with its defaults).
+void set_custom_key(Config& cfg, const std::string& name, const std::string& key,
+                    const YAML::Node& value, const Source& src, const YAML::Mark& mark) {
+  const std::string full = "data.custom." + name + "." + key;
+  const CustomField* field = find_custom_field(key);
+  if (!field)
+    fail(where(src, mark) + ": unknown key '" + full + "'" +
+         did_you_mean(key, custom_field_names()) + "; a custom dataset has the keys " + [] {
+           std::string all;
+           for (const CustomField& f : custom_fields())
+             all += (all.empty() ? "" : ", ") + std::string(f.name);
+           return all;
+         }());
+  CustomDatasetConfig& entry = cfg.data.custom[name];
+  const Ctx ctx{src, full, mark};
+  std::visit(
+      [&](auto member) {
+        auto& target = entry.*member;
+        using T = std::decay_t<decltype(target)>;
+        if constexpr (std::is_same_v<T, std::string>) {
+          target = parse_string(value, ctx);
+        } else if constexpr (std::is_same_v<T, bool>) {
+          target = parse_bool(value, ctx);
+        } else {
+          static_assert(std::is_same_v<T, double>);
+          target = parse_double(value, ctx);
+        }
+      },
+      field->member);
+  record(src, full, mark);
+}
+
+void check_custom_name(const std::string& name, const Source& src, const YAML::Mark& mark) {
+  if (!valid_custom_name(name))
+    fail(where(src, mark) + ": custom dataset name '" + name +
+         "' in 'data.custom': use letters, digits, '_' and '-' only");
+}
+
+// One data.custom.<name> entry: a mapping of its keys (merged key by key into the entry).
+void merge_custom_entry(Config& cfg, const std::string& name, const YAML::Node& value,
+                        const Source& src, const YAML::Mark& mark) {
+  check_custom_name(name, src, mark);
+  cfg.data.custom[name];  // declared, even with every key at its default
+  if (value.IsNull()) return;
+  if (!value.IsMap()) {
+    Ctx ctx{src, "data.custom." + name, mark};
+    type_error(ctx, "a mapping of keys (e.g. {list: datasets/myrig/train.txt, disparity: png16})",
+               value);
+  }
+  std::set<std::string> seen;
+  for (const auto& kv : value) {
+    const std::string key = scalar_key(kv.first, src, "'data.custom." + name + "'");
+    if (!seen.insert(key).second)
+      fail(where(src, kv.first.Mark()) + ": key 'data.custom." + name + "." + key +
+           "' appears twice");
+    set_custom_key(cfg, name, key, kv.second, src, mark_of(kv.second, kv.first));
+  }
+}
+
+// Merges a mapping name -> entry into data.custom.
+void merge_custom(Config& cfg, const YAML::Node& value, const Source& src, const YAML::Mark& mark) {
+  if (value.IsNull()) return;
+  if (!value.IsMap()) {
+    Ctx ctx{src, "data.custom", mark};
+    type_error(ctx, "a mapping from dataset name to its keys (e.g. {myrig: {list: train.txt}})",
+               value);
+  }
+  for (const auto& kv : value) {
+    if (!kv.first.IsScalar())
+      fail(where(src, kv.first.Mark()) + ": 'data.custom' keys must be dataset names, got " +
+           describe(kv.first));
+    merge_custom_entry(cfg, kv.first.Scalar(), kv.second, src, mark_of(kv.second, kv.first));
+  }
+}
+
 void set_field(Config& cfg, const Field& field, const YAML::Node& value, const Source& src,
                const YAML::Mark& mark) {
   const Ctx ctx{src, field.key(), mark};
@@ -353,6 +488,9 @@ void set_field(Config& cfg, const Field& field, const YAML::Node& value, const S
         } else if constexpr (std::is_same_v<T, std::vector<std::string>>) {
           target =
               parse_list<std::string>(value, ctx, "a list of strings (e.g. [a, b])", parse_string);
+        } else if constexpr (std::is_same_v<T, CustomMap>) {
+          merge_custom(cfg, value, src, mark);
+          return;
         } else {
           static_assert(std::is_same_v<T, StringMap>);
           merge_roots(cfg, value, src, mark);
@@ -369,13 +507,6 @@ void set_field(Config& cfg, const Field& field, const YAML::Node& value, const S
 void apply_file(Config& cfg, const fs::path& path, const std::string& shown, const Source* parent,
                 const YAML::Mark& include_mark, std::vector<fs::path>& stack,
                 std::map<std::string, std::string>* provenance);
-
-std::string scalar_key(const YAML::Node& key, const Source& src, const std::string& context) {
-  if (!key.IsScalar())
-    fail(where(src, key.Mark()) + ": " + context + " keys must be plain names, got " +
-         describe(key));
-  return key.Scalar();
-}
 
 void apply_includes(Config& cfg, const YAML::Node& value, const YAML::Node& key,
                     const Source& src) {
@@ -541,6 +672,17 @@ void apply_override_impl(Config& cfg, const std::string& assignment,
   const YAML::Node value = parse_yaml(value_text, shown + " (value)");
   const YAML::Mark nomark = YAML::Mark::null_mark();
 
+  if (parts[0] == "data" && parts[1] == "custom" && parts.size() > 2) {
+    if (parts.size() > 4)
+      fail(shown + ": '" + key + "': custom dataset keys are data.custom.<name>.<key>");
+    check_custom_name(parts[2], src, nomark);
+    if (parts.size() == 3) {
+      merge_custom_entry(cfg, parts[2], value, src, nomark);
+    } else {
+      set_custom_key(cfg, parts[2], parts[3], value, src, nomark);
+    }
+    return;
+  }
   if (parts[0] == "data" && parts[1] == "roots" && parts.size() > 2) {
     std::string name = parts[2];
     for (size_t i = 3; i < parts.size(); ++i) name += "." + parts[i];
@@ -628,6 +770,23 @@ std::string format_list(const std::vector<T>& v, F format_one) {
   return out + "]";
 }
 
+// The value of one key of a custom dataset entry as YAML text.
+std::string format_custom_value(const CustomDatasetConfig& entry, const CustomField& f) {
+  return std::visit(
+      [&](auto member) -> std::string {
+        const auto& v = entry.*member;
+        using T = std::decay_t<decltype(v)>;
+        if constexpr (std::is_same_v<T, std::string>) {
+          return format_string(v);
+        } else if constexpr (std::is_same_v<T, bool>) {
+          return v ? "true" : "false";
+        } else {
+          return format_double(v);
+        }
+      },
+      f.member);
+}
+
 // The value of one field as YAML text (a map is printed in flow style).
 std::string format_value(const Config& cfg, const Field& field) {
   return std::visit(
@@ -648,6 +807,21 @@ std::string format_value(const Config& cfg, const Field& field) {
           return format_list(v, format_double);
         } else if constexpr (std::is_same_v<T, std::vector<std::string>>) {
           return format_list(v, format_string);
+        } else if constexpr (std::is_same_v<T, CustomMap>) {
+          std::string out = "{";
+          bool first = true;
+          for (const auto& [k, entry] : v) {
+            out += (first ? "" : ", ") + format_string(k) + ": {";
+            bool first_key = true;
+            for (const CustomField& f : custom_fields()) {
+              out += (first_key ? "" : ", ") + std::string(f.name) + ": " +
+                     format_custom_value(entry, f);
+              first_key = false;
+            }
+            out += "}";
+            first = false;
+          }
+          return out + "}";
         } else {
           std::string out = "{";
           bool first = true;
@@ -706,6 +880,61 @@ std::string join(const std::vector<std::string>& v, const std::string& sep) {
   std::string out;
   for (size_t i = 0; i < v.size(); ++i) out += (i ? sep : "") + v[i];
   return out;
+}
+
+// A dataset name of train.train_datasets / eval.datasets / train.val_dataset: a known name, or
+// custom:<name> of a data.custom entry.
+void check_dataset_name(Checker& c, const std::string& key, const std::string& ds,
+                        const std::vector<std::string>& known, const DataConfig& d) {
+  if (is_custom_dataset(ds)) {
+    const std::string name = custom_dataset_key(ds);
+    if (d.custom.count(name)) return;
+    std::vector<std::string> declared;
+    for (const auto& kv : d.custom) declared.push_back(kv.first);
+    c.add(key, "custom dataset '" + ds + "' is not declared: add data.custom." +
+                   (name.empty() ? std::string("<name>") : name) + " (list or globs)" +
+                   (declared.empty()
+                        ? std::string(" (none are declared)")
+                        : did_you_mean(name, declared) + "; declared: " + join(declared, ", ")));
+    return;
+  }
+  if (std::find(known.begin(), known.end(), ds) == known.end())
+    c.add(key, "unknown dataset '" + ds + "'" + did_you_mean(ds, known) +
+                   "; known: " + join(known, ", ") + ", or custom:<name> of data.custom");
+}
+
+void check_custom(Checker& c, const std::string& name, const CustomDatasetConfig& cd) {
+  const std::string k = "data.custom." + name + ".";
+  if (!valid_custom_name(name))
+    c.add("data.custom", "dataset name '" + name + "': use letters, digits, '_' and '-' only");
+  const bool globs = !cd.left.empty() || !cd.right.empty() || !cd.gt.empty() || !cd.mask.empty();
+  if (cd.list.empty() && !globs)
+    c.add(k + "list", "declares no samples: give a list file (list) or left and right globs");
+  if (!cd.list.empty() && globs)
+    c.add(k + "list", "give either a list file or globs (left, right, gt, mask), not both");
+  if (globs && cd.left.empty()) c.add(k + "left", "the globs need left (and right)");
+  if (globs && cd.right.empty()) c.add(k + "right", "the globs need right (and left)");
+  if (!cd.mask.empty() && cd.list.empty() && cd.gt.empty())
+    c.add(k + "mask", "a mask glob needs a gt glob");
+  c.one_of<std::string>(k + "disparity", cd.disparity,
+                        {"pfm", "png16", "png8", "npy", "exr", "depth"},
+                        "must be one of pfm, png16, png8, npy, exr, depth");
+  c.one_of<std::string>(k + "mask_use", cd.mask_use, {"valid", "noc"},
+                        "must be valid (mask 0 = no ground truth) or noc (an evaluation region)");
+  for (const auto& [key, v] : {std::pair<const char*, double>{"depth_scale", cd.depth_scale},
+                               {"fx", cd.fx},
+                               {"baseline", cd.baseline},
+                               {"bad_threshold", cd.bad_threshold},
+                               {"max_disparity", cd.max_disparity}}) {
+    if (!std::isfinite(v)) c.add(k + key, "must be a finite number (not nan or inf)");
+  }
+  if (cd.disparity == "depth") {
+    c.positive(k + "depth_scale", cd.depth_scale);
+    if (!(cd.fx > 0)) c.add(k + "fx", "must be > 0 (focal length in pixels) for disparity: depth");
+    if (!(cd.baseline > 0)) c.add(k + "baseline", "must be > 0 (metres) for disparity: depth");
+  }
+  if (!(cd.bad_threshold >= 0)) c.add(k + "bad_threshold", "must be >= 0 (0 = the default)");
+  if (!(cd.max_disparity >= 0)) c.add(k + "max_disparity", "must be >= 0 (0 = the default)");
 }
 
 std::vector<Problem> check(const Config& cfg) {
@@ -790,12 +1019,8 @@ std::vector<Problem> check(const Config& cfg) {
     c.add("train.scale_iters",
           "must be between 0 and train.train_iters (" + std::to_string(t.train_iters) + ")");
   if (t.train_datasets.empty()) c.add("train.train_datasets", "must name at least one dataset");
-  for (const std::string& ds : t.train_datasets) {
-    const auto& known = known_train_datasets();
-    if (std::find(known.begin(), known.end(), ds) == known.end())
-      c.add("train.train_datasets", "unknown dataset '" + ds + "'" + did_you_mean(ds, known) +
-                                        "; known: " + join(known, ", "));
-  }
+  for (const std::string& ds : t.train_datasets)
+    check_dataset_name(c, "train.train_datasets", ds, known_train_datasets(), d);
   if (t.train_folds.size() != 1 && t.train_folds.size() != t.train_datasets.size())
     c.add("train.train_folds", "must have one entry per dataset in train.train_datasets (" +
                                    std::to_string(t.train_datasets.size()) +
@@ -843,12 +1068,10 @@ std::vector<Problem> check(const Config& cfg) {
   if (e.scale_iters < 0 || e.scale_iters > e.valid_iters)
     c.add("eval.scale_iters",
           "must be between 0 and eval.valid_iters (" + std::to_string(e.valid_iters) + ")");
-  for (const std::string& ds : e.datasets) {
-    const auto& known = known_eval_datasets();
-    if (std::find(known.begin(), known.end(), ds) == known.end())
-      c.add("eval.datasets", "unknown dataset '" + ds + "'" + did_you_mean(ds, known) +
-                                 "; known: " + join(known, ", "));
-  }
+  for (const std::string& ds : e.datasets)
+    check_dataset_name(c, "eval.datasets", ds, known_eval_datasets(), d);
+  if (!t.val_dataset.empty())
+    check_dataset_name(c, "train.val_dataset", t.val_dataset, known_eval_datasets(), d);
   c.one_of<std::string>("eval.middlebury_res", e.middlebury_res, {"F", "H", "Q"},
                         "must be F, H or Q (full, half, quarter resolution)");
 
@@ -856,6 +1079,7 @@ std::vector<Problem> check(const Config& cfg) {
   if (d.datasets_root.empty()) c.add("data.datasets_root", "must not be empty");
   for (const auto& kv : d.roots)
     if (kv.first.empty()) c.add("data.roots", "has an entry with an empty dataset name");
+  for (const auto& [name, cd] : d.custom) check_custom(c, name, cd);
 
   return c.problems();
 }
@@ -863,6 +1087,16 @@ std::vector<Problem> check(const Config& cfg) {
 std::string value_of_key(const Config& cfg, const std::string& key) {
   for (const Field& f : fields())
     if (f.key() == key) return format_value(cfg, f);
+  const std::string prefix = "data.custom.";
+  if (key.rfind(prefix, 0) == 0) {  // data.custom.<name>.<key>
+    const std::string rest = key.substr(prefix.size());
+    const size_t dot = rest.find('.');
+    const auto it = cfg.data.custom.find(rest.substr(0, dot));
+    if (it != cfg.data.custom.end() && dot != std::string::npos) {
+      if (const CustomField* f = find_custom_field(rest.substr(dot + 1)))
+        return format_custom_value(it->second, *f);
+    }
+  }
   return "";
 }
 
@@ -907,6 +1141,14 @@ const std::vector<std::string>& known_eval_datasets() {
 }
 
 std::vector<std::string> config_keys() { return key_candidates(); }
+
+bool operator==(const CustomDatasetConfig& a, const CustomDatasetConfig& b) {
+  for (const CustomField& f : custom_fields()) {
+    const bool same = std::visit([&](auto member) { return a.*member == b.*member; }, f.member);
+    if (!same) return false;
+  }
+  return true;
+}
 
 bool operator==(const Config& a, const Config& b) {
   for (const Field& f : fields()) {
@@ -966,6 +1208,20 @@ std::string to_yaml(const Config& cfg) {
     if (section != f.section) {
       section = f.section;
       out += section + ":\n";
+    }
+    if (std::holds_alternative<CustomMap& (*)(Config&)>(f.get)) {
+      const CustomMap& m = std::get<CustomMap& (*)(Config&)>(f.get)(const_cast<Config&>(cfg));
+      if (m.empty()) {
+        out += std::string("  ") + f.name + ": {}\n";
+        continue;
+      }
+      out += std::string("  ") + f.name + ":\n";
+      for (const auto& [name, entry] : m) {
+        out += "    " + format_string(name) + ":\n";  // names are plain (valid_custom_name)
+        for (const CustomField& cf : custom_fields())
+          out += std::string("      ") + cf.name + ": " + format_custom_value(entry, cf) + "\n";
+      }
+      continue;
     }
     const bool is_map = std::holds_alternative<StringMap& (*)(Config&)>(f.get);
     if (is_map) {

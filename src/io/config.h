@@ -74,6 +74,9 @@ struct TrainConfig {
   // waits for the others to connect or to join a collective before the run stops with an error
   // (PyTorch's default process-group timeout). A dead peer is detected at once regardless.
   int dist_timeout_s = 1800;
+  // Validation during training: an evaluation dataset name or custom:<name>; "" = the first of
+  // eval.datasets (if any).
+  std::string val_dataset;
 
   // train_folds resolved per dataset: a single entry applies to every dataset in train_datasets,
   // otherwise the lists pair up one to one (validate() checks the lengths).
@@ -91,11 +94,51 @@ struct EvalConfig {
   std::string middlebury_res = "H";  // F | H | Q
 };
 
+// A user's own dataset, declared as data.custom.<name> and named "custom:<name>" wherever a
+// dataset is named (train.train_datasets, train.val_dataset, eval.datasets, defom_eval --dataset).
+// The samples come from `list` (a text file, one sample per line: "left right [disparity]
+// [mask]", paths relative to the list file, '#' starts a comment) or from the globs left/right
+// (and gt, mask), matched by sorted order. Relative `list` and glob paths are relative to the
+// working directory (as data.datasets_root).
+struct CustomDatasetConfig {
+  std::string list;
+  std::string left, right, gt, mask;  // globs (instead of list)
+  // Ground-truth encoding: pfm (inf = invalid) | png16 (value / 256, 0 = invalid) | png8 (the
+  // value itself, 0 = invalid) | npy (float32/64 disparity) | exr (first channel) | depth (a
+  // depth map: .png 16-bit, .npy, .pfm or .exr by extension; disp = fx * baseline / (value /
+  // depth_scale), value 0 = invalid).
+  std::string disparity = "pfm";
+  bool sparse = false;             // sparse ground truth: sparse augmentor, KITTI-like defaults
+  double depth_scale = 1.0;        // depth: file units per metre (1000 for millimetres)
+  double fx = 0.0;                 // depth: focal length in pixels
+  double baseline = 0.0;           // depth: baseline in metres
+  std::string mask_use = "valid";  // the mask column/glob: valid (mask 0 = no ground truth) or
+                                   // noc (non-occluded where set: an evaluation region only)
+  // Evaluation protocol: the reported Bad-N threshold (px; 0 = 3 when sparse as KITTI, 1 when
+  // dense as Scene Flow) and the largest disparity scored (valid gt < max_disparity; 0 = no
+  // bound when sparse, 192 when dense).
+  double bad_threshold = 0.0;
+  double max_disparity = 0.0;
+};
+bool operator==(const CustomDatasetConfig& a, const CustomDatasetConfig& b);
+inline bool operator!=(const CustomDatasetConfig& a, const CustomDatasetConfig& b) {
+  return !(a == b);
+}
+
 struct DataConfig {
   std::string datasets_root = "datasets";
   // Per-dataset roots; an empty value means datasets_root/<reference folder name>.
   std::map<std::string, std::string> roots;
+  // User datasets by name (see CustomDatasetConfig).
+  std::map<std::string, CustomDatasetConfig> custom;
 };
+
+// "custom:<name>" names a data.custom entry.
+constexpr const char* kCustomPrefix = "custom:";
+inline bool is_custom_dataset(const std::string& name) { return name.rfind(kCustomPrefix, 0) == 0; }
+inline std::string custom_dataset_key(const std::string& name) {
+  return is_custom_dataset(name) ? name.substr(7) : std::string();
+}
 
 struct Config {
   ModelConfig model;
@@ -116,7 +159,8 @@ class ConfigError : public std::runtime_error {
 
 // Layers the YAML files in order over the defaults, then applies the `a.b=c` overrides
 // (values in YAML syntax, lists as [1,2]); then validates. Throws ConfigError.
-Config load_config(const std::vector<std::string>& files, const std::vector<std::string>& overrides = {});
+Config load_config(const std::vector<std::string>& files,
+                   const std::vector<std::string>& overrides = {});
 
 // Applies one YAML document (already read) or one override onto cfg; `origin` names it in errors.
 // A document's `include:` files (one name or a list) are applied before its own keys, resolved
@@ -138,11 +182,12 @@ void save_config(const Config& cfg, const std::string& path);
 const std::vector<std::string>& known_train_datasets();
 const std::vector<std::string>& known_eval_datasets();
 
-// Every key `section.name` in to_yaml order (the map is the one key `data.roots`; its entries
-// are set as `data.roots.<name>=<path>`).
+// Every key `section.name` in to_yaml order (the maps are `data.roots`, set as
+// `data.roots.<name>=<path>`, and `data.custom`, set as `data.custom.<name>.<key>=<value>`).
 std::vector<std::string> config_keys();
 
 // Root of one dataset: data.roots[name] if set, else datasets_root/default_dir.
-std::string dataset_root(const DataConfig& data, const std::string& name, const std::string& default_dir);
+std::string dataset_root(const DataConfig& data, const std::string& name,
+                         const std::string& default_dir);
 
 }  // namespace defom

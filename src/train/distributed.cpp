@@ -3,9 +3,11 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <sstream>
+#include <thread>
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 
@@ -253,6 +255,48 @@ std::vector<int64_t> Distributed::broadcast_ints(const std::vector<int64_t>& val
 
 void Distributed::barrier() {
   guarded("barrier", [&] { impl_->pg->barrier()->wait(); });
+}
+
+void Distributed::work_progress(const std::string& tag) {
+  guarded("progress report", [&] { impl_->store->add(tag + "/progress", 1); });
+}
+
+std::vector<double> Distributed::work_sum(const std::string& tag, const std::vector<double>& values,
+                                          const std::string& what) {
+  std::vector<double> out(values);
+  guarded(what.c_str(), [&] {
+    // The Gloo group's timeout applies to every collective and cannot be raised per call in
+    // this LibTorch, so the ranks meet through the store first, polling, for as long as any
+    // rank keeps reporting progress; the all-reduce then starts with every rank present.
+    using Clock = std::chrono::steady_clock;
+    const std::string done_key = tag + "/done", progress_key = tag + "/progress";
+    impl_->store->add(done_key, 1);
+    int64_t last = -1, done = 0;
+    auto last_change = Clock::now();
+    while ((done = impl_->store->add(done_key, 0)) < opt_.world_size) {
+      const int64_t progress = impl_->store->add(progress_key, 0) + done;
+      if (progress != last) {
+        last = progress;
+        last_change = Clock::now();
+      } else if (std::chrono::duration<double>(Clock::now() - last_change).count() >
+                 opt_.timeout_s) {
+        std::ostringstream m;
+        m << "rank " << opt_.rank << ": no rank made progress in " << what << " for "
+          << opt_.timeout_s << " s";
+        if (step_ >= 0) m << " at step " << step_;
+        m << " (" << done << " of " << opt_.world_size
+          << " ranks finished): a rank stalled or died (train.dist_timeout_s)";
+        throw DistributedError(m.str());
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    if (values.empty()) return;
+    auto t = torch::tensor(values, torch::kFloat64);
+    impl_->run({t});
+    const double* p = t.data_ptr<double>();
+    std::copy(p, p + out.size(), out.begin());
+  });
+  return out;
 }
 
 }  // namespace defom::train

@@ -80,6 +80,17 @@ class Distributed {
 
   void barrier();
 
+  // Work split over the ranks that takes long (validation sharded over the ranks): each rank
+  // calls work_progress(tag) after each unit of its share, then work_sum(tag, values), which waits
+  // until every rank has finished its share and returns the elementwise sum of their values.
+  // The wait is bounded by progress, not by the length of the work: it ends with a
+  // DistributedError only when no rank has reported progress or finished for timeout_s (a rank
+  // stalled or died), however long the whole work takes. `tag` names one piece of work (unique
+  // per call, the same on every rank; e.g. "validation/<step>"); `what` goes into messages.
+  void work_progress(const std::string& tag);
+  std::vector<double> work_sum(const std::string& tag, const std::vector<double>& values,
+                               const std::string& what);
+
  private:
   struct Impl;
   // Runs `fn` (a collective); any failure becomes a DistributedError naming rank, what, step.

@@ -47,6 +47,21 @@ std::vector<torch::Tensor> unique_tensors(const torch::nn::Module& m, bool buffe
   return out;
 }
 
+// Validation sharded over the ranks: each evaluates every world-th image, and the numbers are
+// summed through the store-gated all-reduce whose wait is bounded by progress, not by the
+// validation's length (a Things validation outlasts the 30-minute collective timeout on CPUs).
+eval::Shard validation_shard(Distributed& dist, int64_t step) {
+  const std::string tag = "validation/" + std::to_string(step);
+  eval::Shard shard;
+  shard.rank = dist.rank();
+  shard.count = dist.world_size();
+  shard.progress = [&dist, tag] { dist.work_progress(tag); };
+  shard.all_reduce_sum = [&dist, tag](std::vector<double>& v) {
+    v = dist.work_sum(tag, v, "validation");
+  };
+  return shard;
+}
+
 }  // namespace
 
 Trainer::Trainer(const Config& cfg, TrainerOptions opts)
@@ -116,6 +131,19 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
                              "different points (rank 0 at step " + std::to_string(main_pos[0]) +
                              ", this rank at step " + std::to_string(step_) + "): every rank " +
                              "must read the same " + latest_path());
+    }
+    // Validation is sharded over the ranks: all of them validate the same set, or none.
+    const std::vector<int64_t> val_mine = {
+        opts_.validation ? 1 : 0,
+        opts_.validation ? static_cast<int64_t>(opts_.validation->size()) : 0};
+    const bool val_same = dist.broadcast_ints(val_mine) == val_mine;
+    if (dist.average({val_same ? 1.0 : 0.0})[0] != 1.0) {
+      throw DistributedError(
+          "rank " + std::to_string(dist.rank()) +
+          ": the ranks disagree on validation (this rank: " +
+          (opts_.validation ? std::to_string(val_mine[1]) + " images" : std::string("none")) +
+          "): every rank needs the same validation set (or --no-validation "
+          "on all of them)");
     }
     // DDP's initial synchronisation: rank 0's parameters and buffers everywhere.
     dist.broadcast(unique_tensors(*model_, /*buffers_only=*/false));
@@ -350,28 +378,34 @@ int64_t Trainer::run() {
       impl_->events->flush();
       impl_->jsonl->write(rec);
     }
-    if (!main) continue;  // rank 0 alone writes checkpoints and validates
-    if (step_ % tc.save_latest_ckpt_freq == 0) save_state(latest_path());
-    if (step_ % tc.save_ckpt_freq == 0) {
+    if (main && step_ % tc.save_latest_ckpt_freq == 0) save_state(latest_path());
+    if (main && step_ % tc.save_ckpt_freq == 0) {
       models::save_checkpoint(
           model_,
           (fs::path(run_dir()) / (std::to_string(step_) + "_" + tc.name + ".pth")).string());
     }
+    // Every rank validates its shard (eval::Shard); rank 0 alone writes the numbers.
     if (opts_.validation && step_ % tc.val_freq == 0) {
       model_->eval();
       eval::Predictor predictor(model_, cfg_.eval.valid_iters, cfg_.eval.scale_iters);
       eval::EvaluateOptions eo;
       eo.log = &log;
       eo.per_image_lines = false;
+      if (dist) eo.shard = validation_shard(*dist, step_);
+      const auto t0 = std::chrono::steady_clock::now();
       const auto summary =
-          eval::evaluate_dataset(predictor, *opts_.validation,
-                                 eval::protocol_by_name(opts_.validation_protocol), eo)
+          eval::evaluate_dataset(predictor, *opts_.validation, opts_.validation_protocol, eo)
               .accumulator.summary();
-      nlohmann::json rec = {{"step", step_}, {"validation", summary.to_json()}};
-      impl_->jsonl->write(rec);
-      if (summary.epe) impl_->events->add_scalar("val/epe", *summary.epe, step_);
-      if (summary.bad) impl_->events->add_scalar("val/bad", 100.0 * *summary.bad, step_);
-      impl_->events->flush();
+      const double secs =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      if (main) {
+        nlohmann::json rec = {
+            {"step", step_}, {"validation", summary.to_json()}, {"validation_s", secs}};
+        impl_->jsonl->write(rec);
+        if (summary.epe) impl_->events->add_scalar("val/epe", *summary.epe, step_);
+        if (summary.bad) impl_->events->add_scalar("val/bad", 100.0 * *summary.bad, step_);
+        impl_->events->flush();
+      }
       model_->train();
       if (tc.freeze_bn) model_->freeze_bn();
     }

@@ -21,6 +21,7 @@
 #include <ostream>
 #include <string>
 
+#include "eval/metrics.h"
 #include "io/config.h"
 #include "models/defom_stereo.h"
 #include "train/step.h"
@@ -41,10 +42,10 @@ struct TrainerOptions {
   std::shared_ptr<const data::StereoDataset> dataset;
   // Validation data (EPE etc. every val_freq steps); default: none unless eval.datasets resolve.
   std::shared_ptr<const data::StereoDataset> validation;
-  std::string validation_protocol = "things";  // eval::protocol_by_name
+  eval::Protocol validation_protocol = eval::things_protocol();  // eval::protocol_for_dataset
   // Data-parallel training over the ranks of this process group (null or world size 1: a single
   // process). train.batch_size is then the global batch, split evenly over the ranks as the
-  // reference does; rank 0 validates alone (the others wait in their next collective).
+  // reference does; validation is sharded over the ranks (each needs the same `validation`).
   std::shared_ptr<Distributed> dist;
 };
 

@@ -12,7 +12,9 @@
 #include <torch/torch.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -23,7 +25,9 @@
 #include <thread>
 #include <vector>
 
+#include "data/datasets.h"
 #include "data/loader.h"
+#include "eval/evaluate.h"
 #include "io/checkpoint.h"
 #include "io/formats.h"
 #include "test_util.h"
@@ -113,6 +117,10 @@ int wait_for(Child& c, double timeout_s) {
 }
 
 const std::string kTrain = std::string(DEFOM_BINARY_DIR) + "/defom_train";
+
+// Repeats of the 4 validation pairs x 2 passes: enough that each rank's half of a validation
+// takes longer than the 3 s timeout of the sharded-validation test.
+constexpr int kValidationRepeats = 2;
 
 // A fake Scene Flow tree, clean and final passes with 2 FlyingThings3D TRAIN frames, 1 Monkaa
 // and 1 Driving frame each (8 samples): random texture shifted by a constant disparity (dense,
@@ -481,4 +489,86 @@ TEST(DistributedTrain, AMissingPeerTimesOut) {
   EXPECT_NE(log0.find("rank 0: cannot rendezvous with 2 ranks"), std::string::npos) << log0;
   EXPECT_LT(took, 20.0);
   EXPECT_EQ(count_files(dir.file("checkpoints")), 0u);
+}
+
+// Validation sharded over two ranks: its numbers equal one process's evaluation of the same
+// weights, and a validation longer than train.dist_timeout_s does not stop the run
+// (before sharding, rank 1 waited in its next all-reduce while rank 0 validated alone).
+TEST(DistributedTrain, ShardedValidationEqualsOneProcessAndOutlastsTheTimeout) {
+  tu::TempDir dir("dist_val");
+  sceneflow_tree(dir.file("SceneFlow"));
+  // The validation set: the tree's 8 training pairs, repeated, as a custom list.
+  std::string list;
+  for (int rep = 0; rep < kValidationRepeats; ++rep)
+    for (const char* pass : {"clean", "final"})
+      for (const char* rest : {"FlyingThings3D/%s/TRAIN/A/0000", "Monkaa/%s/a_rain_of_stones_x2"}) {
+        char img[256], dsp[256];
+        std::snprintf(img, sizeof img, rest, (std::string("frames_") + pass + "pass").c_str());
+        std::snprintf(dsp, sizeof dsp, rest, "disparity");
+        list += std::string("SceneFlow/") + img + "/left/0006.png SceneFlow/" + img +
+                "/right/0006.png SceneFlow/" + dsp + "/left/0006.pfm\n";
+      }
+  std::ofstream(dir.file("val.txt")) << list;
+  const std::string config = write_config(dir, 2);
+  const int timeout_s = 3;
+  auto args = [&](const std::string& out) {
+    auto a = train_args(config, out, "val");
+    a.erase(std::find(a.begin(), a.end(), "--no-validation"));
+    a.insert(a.end(), {"--set", "train.val_freq=1", "--set", "train.val_dataset=custom:val",
+                       "--set", "data.custom.val.list=" + dir.file("val.txt"), "--set",
+                       "train.dist_timeout_s=" + std::to_string(timeout_s)});
+    return a;
+  };
+  const int port = free_port();
+  Child r0 = spawn(args(dir.str()), rank_env(0, 2, port), dir.file("rank0.log"));
+  Child r1 = spawn(args(dir.file("rank1")), rank_env(1, 2, port), dir.file("rank1.log"));
+  ASSERT_GT(r0.pid, 0);
+  ASSERT_GT(r1.pid, 0);
+  const int c0 = wait_for(r0, 180), c1 = wait_for(r1, 60);
+  const std::string log0 = tu::slurp(dir.file("rank0.log"));
+  ASSERT_EQ(c0, 0) << log0;
+  ASSERT_EQ(c1, 0) << tu::slurp(dir.file("rank1.log"));
+  EXPECT_EQ(count_files(dir.file("rank1")), 0u);
+
+  std::vector<nlohmann::json> validations;
+  std::ifstream jl(dir.file("runs/val/train.jsonl"));
+  for (std::string line; std::getline(jl, line);) {
+    const auto j = nlohmann::json::parse(line);
+    if (j.contains("validation")) validations.push_back(j);
+  }
+  ASSERT_EQ(validations.size(), 2u) << log0;  // steps 1 and 2: training went on after the first
+  for (const auto& v : validations) {
+    std::cerr << "validation at step " << v["step"] << ": " << v["validation_s"] << " s\n";
+    // Each rank's half alone outlasted the collective timeout (else this test proves nothing).
+    EXPECT_GT(v["validation_s"].get<double>(), timeout_s) << v.dump();
+  }
+
+  // One process, the final weights (identical on both ranks), one thread as the ranks had.
+  at::set_num_threads(1);
+  DataConfig data;
+  data.custom["val"].list = dir.file("val.txt");
+  const auto ds = data::make_dataset("custom:val", data);
+  ModelConfig model;
+  model.use_defom_context = model.use_defom_feature = model.depth_init = model.scale_update = false;
+  eval::PredictorOptions po;
+  po.ckpt = dir.file("checkpoints/val/val.pth");
+  po.scale_iters = 0;  // eval.scale_iters of the config; iters: the default 32
+  eval::Predictor predictor(model, po);
+  const auto one =
+      eval::evaluate_dataset(predictor, *ds, eval::protocol_for_dataset("custom:val", data), {});
+  auto want = one.accumulator.summary().to_json();
+  auto got = validations.back()["validation"];
+  for (const char* timed : {"runtime", "summary_line"}) {  // the FPS part differs
+    want.erase(timed);
+    got.erase(timed);
+  }
+  // The ranks' model and the one loaded from its checkpoint differ in float rounding (measured:
+  // EPE 154.473033 vs 154.473039, 4e-8 relative); the sharding itself is exact
+  // (tests/eval/test_eval_sharded.cpp).
+  EXPECT_EQ(got["images"], want["images"]);
+  EXPECT_EQ(got["regions"]["all"]["pixels"], want["regions"]["all"]["pixels"]);
+  const double epe = want["epe"];
+  EXPECT_NEAR(got["epe"].get<double>(), epe, 1e-6 * epe);
+  EXPECT_NEAR(got["bad_pct"].get<double>(), want["bad_pct"].get<double>(), 0.02);
+  EXPECT_GT(epe, 0.0);
 }
