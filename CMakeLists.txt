@@ -34,7 +34,7 @@ set(DEFOM_WARNINGS -Wall -Wextra)
 
 # The library is split by area so each part compiles (and its tests build) on its own;
 # `defom` is the one target everything else links: it carries all of them.
-#   defomlib_base   torch-free core: configuration, file formats, utilities
+#   defomlib_base   torch-free core: configuration, file formats, utilities, stereo geometry
 #   defomlib_io     checkpoints and tensor files (LibTorch)
 #   defomlib_models / defomlib_data / defomlib_train / defomlib_eval
 function(defom_library name)
@@ -49,7 +49,7 @@ function(defom_library name)
   set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
 endfunction()
 
-defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp)
+defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp geom/*.cpp)
 target_include_directories(defomlib_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(defomlib_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json Threads::Threads CLI11::CLI11)
 

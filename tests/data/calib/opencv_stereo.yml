@@ -1,0 +1,35 @@
+%YAML:1.0
+---
+image_width: 1280
+image_height: 720
+units: mm
+K1: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 702.31, 0, 641.27, 0, 701.95, 359.84, 0, 0, 1 ]
+D1: !!opencv-matrix
+   rows: 1
+   cols: 5
+   dt: d
+   data: [ -0.1712, 0.0254, 0.00031, -0.00047, 0 ]
+K2: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 699.87, 0, 636.02, 0, 699.62, 362.11, 0, 0, 1 ]
+D2: !!opencv-matrix
+   rows: 1
+   cols: 5
+   dt: d
+   data: [ -0.1689, 0.0231, -0.00022, 0.00018, 0 ]
+R: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 0.9999575, -0.00201796618, -0.00899584853, 0.00198196649, 0.99999, -0.00400893259, 0.00900384847, 0.00399093274, 0.9999515 ]
+T: !!opencv-matrix
+   rows: 3
+   cols: 1
+   dt: d
+   data: [ -119.83, 0.412, -0.967 ]
