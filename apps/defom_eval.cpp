@@ -52,6 +52,13 @@ int main(int argc, char** argv) {
   app.add_option("--limit", ropts.evaluate.limit,
                  "evaluate only the first N images of each dataset");
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
+  app.add_flag("--confidence", ropts.evaluate.confidence,
+               "left-right consistency confidence (a second forward per image on the mirrored, "
+               "swapped pair): its sparsification curve and area beside the oracle's and a "
+               "random order's, in the log, the JSON and the markdown table");
+  app.add_option("--lr-tau", ropts.evaluate.lr_tau, "left-right consistency threshold (pixels)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
   app.add_flag("--time-960x540", ropts.time_forward,
                "also time one forward of a synthetic 960x540 input after a warm-up (the "
                "paper's runtime column; slow on CPU); JSON key time_960x540_s");

@@ -10,8 +10,11 @@
 
 int main(int argc, char** argv) {
   CLI::App app{
-      "defom_infer: DEFOM-Stereo disparity for rectified stereo pairs.\n"
-      "Writes a PFM disparity (pixels, left view) and a colourised PNG per pair."};
+      "defom_infer: DEFOM-Stereo disparity for stereo pairs.\n"
+      "Writes a PFM disparity (pixels, left view) and a colourised PNG per pair. With --calib, "
+      "raw\n"
+      "pairs are rectified first and --depth / --cloud give metric depth and point clouds (in the\n"
+      "rectified left camera frame); --confidence adds a left-right consistency check."};
   defom::ConfigOptions config_opts;
   defom::add_config_options(app, config_opts);
   std::string left, right;
@@ -45,6 +48,49 @@ int main(int argc, char** argv) {
                  "resize both images by this factor first (e.g. 0.25 for quarter resolution)")
       ->check(CLI::Range(0.01, 4.0));
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
+  auto* geo = "calibrated geometry";
+  app.add_option("--calib", iopts.calib,
+                 "stereo calibration: OpenCV FileStorage YAML/XML (K1 D1 K2 D2 R T [R1 R2 P1 P2]; "
+                 "several files comma-separated are merged), two ROS camera_info files "
+                 "'left.yaml,right.yaml', KITTI calib_cam_to_cam.txt, Middlebury/ETH3D calib.txt")
+      ->group(geo);
+  app.add_option("--rectify-alpha", iopts.rectify_alpha,
+                 "stereoRectify's alpha: 0 = only valid pixels, 1 = all raw pixels kept")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0))
+      ->group(geo);
+  app.add_option("--save-rectified", iopts.save_rectified,
+                 "folder: the rectified pair and rectified.json (fx fy cx0 cx1 cy, baseline)")
+      ->group(geo);
+  app.add_flag("--raw-frame", iopts.raw_frame,
+               "also write each depth mapped back onto the raw left image (<name>_raw)")
+      ->group(geo);
+  app.add_option("--depth", iopts.depth,
+                 "depth output (repeatable): X.pfm (float metres, inf = invalid) or X.png (16-bit "
+                 "millimetres, 0 = invalid); each also writes X_color.png with a legend")
+      ->group(geo);
+  app.add_option("--cloud", iopts.cloud, "point cloud X.ply (binary, x y z metres + colour)")
+      ->group(geo);
+  app.add_option("--cloud-preview", iopts.cloud_preview, "top-down view of the point cloud, X.png")
+      ->group(geo);
+  app.add_option("--min-depth", iopts.min_depth, "cloud: drop points nearer than this (m)")
+      ->check(CLI::NonNegativeNumber)
+      ->group(geo);
+  app.add_option("--max-depth", iopts.max_depth, "cloud: drop points farther than this (m)")
+      ->check(CLI::NonNegativeNumber)
+      ->group(geo);
+  app.add_option("--min-confidence", iopts.min_confidence,
+                 "cloud: drop points whose left-right confidence is below (needs --confidence)")
+      ->check(CLI::Range(0.0, 1.0))
+      ->group(geo);
+  app.add_flag("--confidence", iopts.confidence,
+               "left-right consistency: a second forward on the mirrored, swapped pair (doubles "
+               "the time); writes <disp>_conf.pfm/.png (exp(-|dL - dR|)) and <disp>_occ.png")
+      ->group(geo);
+  app.add_option("--lr-tau", iopts.lr_tau, "left-right consistency threshold (pixels)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber)
+      ->group(geo);
   CLI11_PARSE(app, argc, argv);
   try {
     auto cfg = defom::resolve_config(config_opts);

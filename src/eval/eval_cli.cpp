@@ -37,6 +37,8 @@ nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
   doc["datasets"] = nlohmann::json::object();
   doc["dataset_order"] = nlohmann::json::array();  // "datasets" is keyed (sorted) by name
   std::vector<DatasetSummary> summaries;
+  std::vector<std::string> conf_names;
+  std::vector<ConfidenceSummary> conf_summaries;
   for (const auto& name : opts.datasets) {
     const std::string protocol_name = name == "middlebury" ? "middlebury_" + opts.res : name;
     auto protocol = protocol_by_name(protocol_name);
@@ -53,6 +55,11 @@ nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
     if (opts.evaluate.indetail && !summary.regions.empty()) log << summary.detail_line() << "\n";
     auto j = result.accumulator.to_json(true);
     j["errors"] = result.errors;
+    if (result.confidence) {
+      j["confidence"] = result.confidence->to_json();
+      conf_names.push_back(protocol.display_name);
+      conf_summaries.push_back(*result.confidence);
+    }
     doc["datasets"][protocol_name] = j;
     summaries.push_back(summary);
   }
@@ -66,7 +73,12 @@ nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
     log << std::fixed << std::setprecision(3) << "time for a " << opts.time_w << "x" << opts.time_h
         << " input: " << t << " s\n";
   }
-  const auto table = markdown_table(summaries, opts.evaluate.indetail);
+  auto table = markdown_table(summaries, opts.evaluate.indetail);
+  if (!conf_summaries.empty()) {
+    const auto ct = confidence_markdown_table(conf_names, conf_summaries);
+    doc["confidence_table"] = ct;
+    table += "\n" + ct;
+  }
   doc["table"] = table;
   log << "\n" << table;
   log << "trainable parameters: " << std::fixed << std::setprecision(2)

@@ -1,12 +1,15 @@
 #include "eval/evaluate.h"
 
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <iomanip>
+#include <sstream>
 #include <stdexcept>
 
 #include "eval/submission.h"
 #include "eval/visualize.h"
+#include "geom/confidence.h"
 #include "io/formats.h"
 
 namespace defom::eval {
@@ -77,6 +80,52 @@ std::vector<NamedMask> evaluation_regions(const data::StereoSample& s, const Pro
   return regions;
 }
 
+nlohmann::json ConfidenceSummary::to_json() const {
+  return {{"method", "left-right consistency, exp(-|dL(x) - dR(x - dL(x))|)"},
+          {"lr_tau", tau},
+          {"pixels", pixels},
+          {"consistent_fraction", consistent},
+          {"fractions", fractions},
+          {"sparsification_epe", curve},
+          {"oracle_epe", oracle},
+          {"area", area},
+          {"oracle_area", oracle_area},
+          {"random_area", random_area},
+          {"lr_seconds_per_image", lr_seconds}};
+}
+
+std::string ConfidenceSummary::line() const {
+  std::ostringstream o;
+  o << std::fixed << std::setprecision(3) << "confidence (left-right, tau " << tau
+    << " px): EPE of the most confident";
+  for (size_t i = 0; i < fractions.size(); ++i)
+    o << " " << std::lround(100 * fractions[i]) << "%: " << curve[i];
+  o << " | area " << area << ", oracle " << oracle_area << ", random " << random_area << "; "
+    << std::setprecision(1) << 100 * consistent << "% consistent; second forward "
+    << std::setprecision(3) << lr_seconds << " s per image";
+  return o.str();
+}
+
+std::string confidence_markdown_table(const std::vector<std::string>& names,
+                                      const std::vector<ConfidenceSummary>& summaries) {
+  std::ostringstream o;
+  o << "| dataset | confidence area | oracle area | random area | consistent % |";
+  const auto& f = summaries.empty() ? std::vector<double>{} : summaries[0].fractions;
+  for (double x : f) o << " EPE@" << std::lround(100 * x) << "% |";
+  o << "\n|---|---|---|---|---|";
+  for (size_t i = 0; i < f.size(); ++i) o << "---|";
+  o << "\n";
+  for (size_t k = 0; k < summaries.size(); ++k) {
+    const auto& s = summaries[k];
+    o << std::fixed << std::setprecision(3) << "| " << names[k] << " | " << s.area << " | "
+      << s.oracle_area << " | " << s.random_area << " | " << std::setprecision(2)
+      << 100 * s.consistent << " |";
+    for (double c : s.curve) o << " " << std::setprecision(3) << c << " |";
+    o << "\n";
+  }
+  return o.str();
+}
+
 EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDataset& dataset,
                                 const Protocol& protocol, const EvaluateOptions& opts) {
   EvaluateResult result(protocol);
@@ -84,6 +133,10 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
                        ? std::min<size_t>(dataset.size(), static_cast<size_t>(opts.limit))
                        : dataset.size();
   if (!opts.save_dir.empty()) fs::create_directories(opts.save_dir);
+  std::vector<float> conf_err, conf_val;  // pooled valid pixels (with opts.confidence)
+  size_t conf_ok = 0;
+  double lr_total = 0;
+  int lr_images = 0;
   for (size_t i = 0; i < n; ++i) {
     const auto& files = dataset.sample(i);
     try {
@@ -95,6 +148,25 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
       const auto regions = evaluation_regions(s, protocol, opts.indetail);
       auto m = evaluate_image(pred, s.disp, s.valid, protocol, regions, files.left);
       result.accumulator.add(m, secs);
+      if (opts.confidence) {
+        data::StereoSample mirrored;
+        geom::mirror_swap(s.left, s.right, mirrored.left, mirrored.right);
+        double lr_secs = 0;
+        const cv::Mat dr = geom::right_disparity_from_mirrored(
+            predict_timed(predictor, mirrored, files.right, &lr_secs));
+        lr_total += lr_secs, ++lr_images;
+        const auto lr = geom::lr_consistency(pred, dr, opts.lr_tau);
+        const cv::Mat valid = valid_mask(s.disp, s.valid, protocol);
+        for (int y = 0; y < pred.rows; ++y) {
+          for (int x = 0; x < pred.cols; ++x) {
+            const float e = std::abs(pred.at<float>(y, x) - s.disp.at<float>(y, x));
+            if (!valid.at<uint8_t>(y, x) || !std::isfinite(e)) continue;
+            conf_err.push_back(e);
+            conf_val.push_back(lr.confidence.at<float>(y, x));
+            conf_ok += lr.occlusion.at<uint8_t>(y, x) == 0;
+          }
+        }
+      }
       if (opts.log && opts.per_image_lines) {
         auto& log = *opts.log;
         log << protocol.display_name << " " << (i + 1) << "/" << n << " " << files.left << ": ";
@@ -126,6 +198,25 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
     }
   }
   if (opts.log) *opts.log << result.accumulator.summary().summary_line() << "\n" << std::flush;
+  if (opts.confidence && !conf_err.empty()) {
+    ConfidenceSummary c;
+    const cv::Mat e(1, static_cast<int>(conf_err.size()), CV_32FC1, conf_err.data());
+    const cv::Mat k(1, static_cast<int>(conf_val.size()), CV_32FC1, conf_val.data());
+    c.fractions = geom::default_fractions();
+    c.curve = geom::sparsification_curve(e, k, {}, c.fractions);
+    c.oracle = geom::sparsification_oracle(e, {}, c.fractions);
+    c.area = geom::sparsification_area(c.curve, c.fractions);
+    c.oracle_area = geom::sparsification_area(c.oracle, c.fractions);
+    // A random order's expected EPE is the mean at every fraction.
+    c.random_area = geom::sparsification_area(
+        std::vector<double>(c.fractions.size(), c.curve.back()), c.fractions);
+    c.pixels = conf_err.size();
+    c.consistent = static_cast<double>(conf_ok) / static_cast<double>(conf_err.size());
+    c.lr_seconds = lr_images ? lr_total / lr_images : 0;
+    c.tau = opts.lr_tau;
+    if (opts.log) *opts.log << c.line() << "\n" << std::flush;
+    result.confidence = c;
+  }
   return result;
 }
 

@@ -28,13 +28,37 @@ struct EvaluateOptions {
   bool indetail = false;      // Middlebury regions: occluded, non-occluded, textureless
   bool stop_on_error = true;  // false: report a bad sample and continue
   int64_t limit = -1;         // evaluate only the first N samples (-1: all)
+  // Left-right consistency confidence (geom/confidence.h): a second forward per image on the
+  // mirrored, swapped pair; its sparsification curve over all valid pixels of the dataset.
+  bool confidence = false;
+  double lr_tau = 1.0;
+};
+
+// The sparsification of the left-right confidence, pooled over the valid pixels of all images:
+// EPE of the most confident fraction f of the pixels for f in `fractions`, beside the oracle
+// (pixels ordered by their true error) and a random ordering (expected: the mean EPE at every
+// fraction); areas by the trapezoid rule over the fractions.
+struct ConfidenceSummary {
+  std::vector<double> fractions, curve, oracle;
+  double area = 0, oracle_area = 0, random_area = 0;
+  double consistent = 0;  // fraction of valid pixels passing the check (|dL - dR| <= tau)
+  double lr_seconds = 0;  // mean time of the second forward per image
+  double tau = 1.0;
+  size_t pixels = 0;
+  nlohmann::json to_json() const;
+  std::string line() const;  // one log line: the curve and the three areas
 };
 
 struct EvaluateResult {
   Accumulator accumulator;
   int errors = 0;  // samples that could not be evaluated (stop_on_error = false)
+  std::optional<ConfidenceSummary> confidence;  // with EvaluateOptions::confidence
   explicit EvaluateResult(Protocol p) : accumulator(std::move(p)) {}
 };
+
+// Markdown table of the confidence summaries (one row per dataset).
+std::string confidence_markdown_table(const std::vector<std::string>& names,
+                                      const std::vector<ConfidenceSummary>& summaries);
 
 // Files written with save_dir, per sample i: <save_dir>/<sample_stem>_disp.pfm (the prediction),
 // _disp.png (colourised, the GT's 99th percentile as range) and _error.png (KITTI devkit colours).

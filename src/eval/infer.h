@@ -1,5 +1,6 @@
 // defom_infer's work: expand the user's pair specification, run the predictor on each pair with
-// progress, write the disparity PFM and a colourised PNG for each.
+// progress, write the disparity PFM and a colourised PNG for each; with a calibration, rectify
+// raw pairs first and write metric depth, point clouds and a left-right confidence.
 #pragma once
 
 #include <ostream>
@@ -25,11 +26,29 @@ struct InferOptions {
   float max_disp = 0;  // colour range; 0 = the 99th percentile of each prediction
   double scale = 1.0;  // resize both images by this factor first (INTER_AREA when shrinking);
                        // the disparity is then in the resized image's pixels
+
+  // ---- calibrated geometry (geom/) ----
+  // Output paths below are used as given for one pair; for several pairs each frame's outputs
+  // get the left image's stem as a prefix of the file name (dir/depth.pfm ->
+  // dir/<stem>_depth.pfm).
+  std::string calib;               // --calib: calibration file(s) (geom/calib.h)
+  double rectify_alpha = 0;        // stereoRectify's alpha (fisheye: balance)
+  std::string save_rectified;      // folder for the rectified pair and rectified.json
+  bool raw_frame = false;          // also write the depth mapped back onto the raw left image
+  std::vector<std::string> depth;  // .pfm (metres, inf invalid) and/or .png (16-bit mm, 0 invalid);
+                                   // each also writes <name>_color.png (colourised, legend)
+  std::string cloud;               // .ply (binary little-endian, metres)
+  std::string cloud_preview;       // top-down splat .png of the cloud
+  double min_depth = 0, max_depth = 0, min_confidence = 0;  // cloud filters (metres, [0, 1])
+  bool confidence = false;  // left-right check: a second forward on the mirrored swapped pair
+  double lr_tau = 1.0;      // consistency threshold (pixels)
 };
 
 struct InferResult {
   std::string pfm, png;
-  double seconds = 0;  // model time
+  std::vector<std::string> extra;  // depth, cloud, confidence, rectified images
+  double seconds = 0;              // model time (both forwards with the confidence)
+  double lr_seconds = 0;           // of which the second forward of the left-right check
 };
 
 // Runs every pair; prints one progress line per pair to `log`. Returns the outputs written.

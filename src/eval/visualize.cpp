@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
@@ -264,6 +265,62 @@ void write_error_png(const std::string& path, const cv::Mat& pred, const cv::Mat
 void write_panel_png(const std::string& path, const cv::Mat& left, const cv::Mat& pred,
                      const cv::Mat& gt, const cv::Mat& valid, const PanelOptions& opts) {
   io::write_png(path, make_panel(left, pred, gt, valid, opts));
+}
+
+cv::Mat colorize_depth(const cv::Mat& depth_m, double min_depth, double max_depth) {
+  const cv::Mat z = as_float_map(depth_m, "colorize_depth");
+  std::vector<float> valid;
+  for (int y = 0; y < z.rows; ++y) {
+    for (int x = 0; x < z.cols; ++x) {
+      const float v = z.at<float>(y, x);
+      if (std::isfinite(v) && v > 0) valid.push_back(v);
+    }
+  }
+  auto pct = [&](double q) {
+    const size_t k = static_cast<size_t>(q * (valid.size() - 1));
+    std::nth_element(valid.begin(), valid.begin() + static_cast<long>(k), valid.end());
+    return static_cast<double>(valid[k]);
+  };
+  if (!valid.empty()) {
+    if (min_depth <= 0) min_depth = pct(0.01);
+    if (max_depth <= 0) max_depth = pct(0.99);
+  }
+  if (!(min_depth > 0)) min_depth = 1;
+  if (!(max_depth > min_depth)) max_depth = min_depth * 2;
+  const double inv_near = 1.0 / min_depth, inv_far = 1.0 / max_depth;
+  auto t_of = [&](double d) { return (1.0 / d - inv_far) / (inv_near - inv_far); };
+  const int bar = std::max(100, z.rows / 4);  // legend width: colour strip + labels
+  cv::Mat out(z.rows, z.cols + bar, CV_8UC3, cv::Scalar(255, 255, 255));
+  for (int y = 0; y < z.rows; ++y) {
+    for (int x = 0; x < z.cols; ++x) {
+      const float v = z.at<float>(y, x);
+      out.at<cv::Vec3b>(y, x) =
+          std::isfinite(v) && v > 0 ? colormap_color(t_of(v)) : cv::Vec3b(0, 0, 0);
+    }
+  }
+  // Legend: near (top) to far (bottom), evenly spaced in inverse depth like the colours.
+  const int x0 = z.cols + 4, strip = std::max(8, bar / 5), margin = 8;
+  const int h = std::max(1, z.rows - 2 * margin);
+  for (int y = 0; y < h; ++y) {
+    const cv::Vec3b c = colormap_color(1.0 - static_cast<double>(y) / std::max(1, h - 1));
+    cv::line(out, {x0, margin + y}, {x0 + strip, margin + y}, cv::Scalar(c[0], c[1], c[2]));
+  }
+  const double font = std::clamp(z.rows / 600.0, 0.3, 1.0);
+  for (int k = 0; k <= 4; ++k) {
+    const double t = 1.0 - k / 4.0;
+    const double d = 1.0 / (inv_far + t * (inv_near - inv_far));
+    char text[32];
+    std::snprintf(text, sizeof text, d < 10 ? "%.2f m" : "%.1f m", d);
+    const int y = margin + static_cast<int>(std::lround(k / 4.0 * (h - 1)));
+    cv::putText(out, text, {x0 + strip + 3, std::clamp(y + 4, 10, z.rows - 2)},
+                cv::FONT_HERSHEY_SIMPLEX, font, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  }
+  return out;
+}
+
+void write_depth_png_color(const std::string& path, const cv::Mat& depth_m, double min_depth,
+                           double max_depth) {
+  io::write_png(path, colorize_depth(depth_m, min_depth, max_depth));
 }
 
 }  // namespace defom::eval

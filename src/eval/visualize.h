@@ -77,12 +77,19 @@ struct PanelOptions {
 cv::Mat make_panel(const cv::Mat& left, const cv::Mat& pred, const cv::Mat& gt = {},
                    const cv::Mat& valid = {}, const PanelOptions& opts = {});
 
+// Depth (CV_32FC1, metres; inf/NaN/<= 0 = invalid, black) coloured by inverse depth with the
+// Turbo map (near = red, far = blue) over [min_depth, max_depth], with a legend bar on the right
+// labelled in metres. min/max <= 0: the 1st/99th percentiles of the valid depths.
+cv::Mat colorize_depth(const cv::Mat& depth_m, double min_depth = 0, double max_depth = 0);
+
 // Atomic PNG writers of the above (io::write_png).
 void write_disparity_png_color(const std::string& path, const cv::Mat& disp, float max_disp,
                                const cv::Mat& valid = {}, ColorMap map = ColorMap::kTurbo);
 void write_error_png(const std::string& path, const cv::Mat& pred, const cv::Mat& gt,
                      const cv::Mat& valid, const cv::Mat& region = {},
                      const ErrorMapOptions& opts = {});
+void write_depth_png_color(const std::string& path, const cv::Mat& depth_m, double min_depth = 0,
+                           double max_depth = 0);
 void write_panel_png(const std::string& path, const cv::Mat& left, const cv::Mat& pred,
                      const cv::Mat& gt = {}, const cv::Mat& valid = {},
                      const PanelOptions& opts = {});

@@ -118,7 +118,8 @@ cv::Mat render_top_down(const PointCloud& cloud, int size) {
     std::nth_element(v.begin(), v.begin() + static_cast<long>(k), v.end());
     return v[k];
   };
-  const float x0 = pct(xs, 0.01), x1 = pct(xs, 0.99), z0 = 0.0f, z1 = pct(zs, 0.99);
+  const float x0 = pct(xs, 0.01), x1 = pct(xs, 0.99), z0 = 0.95f * pct(zs, 0.01),
+              z1 = pct(zs, 0.99);
   const float ext = std::max({x1 - x0, z1 - z0, 1e-6f});
   const double s = (size - 1) / ext;
   const int w = std::max(1, static_cast<int>(std::ceil((x1 - x0) * s)) + 1);
@@ -134,9 +135,6 @@ cv::Mat render_top_down(const PointCloud& cloud, int size) {
     const auto& c = cloud.rgb[i];
     img.at<cv::Vec3b>(v, u) = cv::Vec3b(c[2], c[1], c[0]);
   }
-  // Camera position: a black triangle at the bottom centre of x = 0.
-  const int cu = static_cast<int>(std::lround(-x0 * s));
-  if (cu >= 0 && cu < w) cv::circle(img, cv::Point(cu, h - 1), 4, cv::Scalar(0, 0, 0), cv::FILLED);
   return img;
 }
 

@@ -40,9 +40,9 @@ PointCloud make_point_cloud(const cv::Mat& depth_m, const RectifiedIntrinsics& i
 std::string encode_ply(const PointCloud& cloud);
 void write_ply(const std::string& path, const PointCloud& cloud);
 
-// A top-down view of the cloud (x to the right, z upwards: far points at the top), each point
-// splatted with its colour, nearer-to-the-ground-plane order irrelevant (the highest point, the
-// smallest y, wins where points overlap). `size` pixels on the longer side. CV_8UC3 BGR.
+// A top-down view of the cloud (x to the right, depth upwards: far points at the top; the view
+// spans the 1st..99th percentiles of x and z), each point splatted with its colour; where points
+// overlap the highest one (smallest y) wins. `size` pixels on the longer side. CV_8UC3 BGR.
 cv::Mat render_top_down(const PointCloud& cloud, int size = 800);
 
 }  // namespace defom::geom
