@@ -62,7 +62,7 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
   o.cloud = dir_.file("out/c.ply");
   o.cloud_preview = dir_.file("out/top.png");
   o.confidence = true;
-  o.max_depth = 100;
+  o.max_depth = 2.0;  // cuts part of the depths (d > 2.8 px kept): checked below
   o.save_rectified = dir_.file("rect");
   std::ostringstream log;
   const auto pairs = expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
@@ -80,13 +80,15 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
         EXPECT_NEAR(mm.at<float>(i), std::round(expect * 1000), 1.0);
       }
       ++finite;
-      kept += expect <= 100;
+      kept += expect <= 2.0;
     } else {
       EXPECT_TRUE(std::isinf(z.at<float>(i)));
       EXPECT_EQ(mm.at<float>(i), 0.0f);
     }
   }
   EXPECT_GT(finite, 0);
+  EXPECT_GT(kept, 0);
+  EXPECT_LT(kept, finite);  // the filter dropped points
   const std::string ply = slurp(o.cloud);
   EXPECT_NE(ply.find("element vertex " + std::to_string(kept) + "\n"), std::string::npos)
       << ply.substr(0, 300);
