@@ -17,9 +17,7 @@ int main(int argc, char** argv) {
   std::vector<std::string> sizes;
   int threads = 0;
   app.add_option("--size", sizes, "HxW, repeatable (default 544x960)");
-  app.add_option("--iters", opts.iters, "iterations")->capture_default_str();
-  app.add_option("--scale-iters", opts.scale_iters, "scale-update iterations")
-      ->capture_default_str();
+  defom::add_iteration_options(app, config_opts);
   app.add_option("--warmup", opts.warmup, "warm-up forwards (the first also counts FLOPs)")
       ->capture_default_str();
   app.add_option("--repeats", opts.repeats, "timed forwards")->capture_default_str();
@@ -34,6 +32,8 @@ int main(int argc, char** argv) {
   try {
     auto cfg = defom::resolve_config(config_opts);
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
+    opts.iters = cfg.eval.valid_iters;
+    opts.scale_iters = cfg.eval.scale_iters;
     defom::models::configure_runtime(threads);
     if (!sizes.empty()) {
       opts.sizes.clear();

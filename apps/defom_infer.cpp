@@ -33,12 +33,7 @@ int main(int argc, char** argv) {
       "use the deterministic weight fill of ../shared/golden/FILL.md instead of a checkpoint "
       "(parity checks against the reference)");
   app.add_flag("!--no-strict", popts.strict, "allow missing/unexpected checkpoint keys (reported)");
-  app.add_option("--iters", popts.iters, "update iterations (test mode)")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 1000));
-  app.add_option("--scale-iters", popts.scale_iters, "of which the first N are scale updates")
-      ->capture_default_str()
-      ->check(CLI::Range(0, 1000));
+  defom::add_iteration_options(app, config_opts);
   app.add_option("--out", iopts.out, "output .pfm for one pair, else an output folder")
       ->capture_default_str();
   app.add_flag("--no-png", no_png, "do not write the colourised PNG");
@@ -95,6 +90,8 @@ int main(int argc, char** argv) {
   try {
     auto cfg = defom::resolve_config(config_opts);
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
+    popts.iters = cfg.eval.valid_iters;
+    popts.scale_iters = cfg.eval.scale_iters;
     if (left.empty() || right.empty())
       throw std::invalid_argument("--left and --right are required");
     defom::models::configure_runtime(threads);

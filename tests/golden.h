@@ -13,6 +13,7 @@
 
 #include "golden_dir.h"
 #include "io/checkpoint.h"
+#include "io/config.h"
 
 namespace defom::testing {
 
@@ -36,6 +37,18 @@ inline double rel_error(const torch::Tensor& a, const torch::Tensor& b, double f
 
 inline double max_abs_error(const torch::Tensor& a, const torch::Tensor& b) {
   return (a.to(torch::kFloat64) - b.to(torch::kFloat64)).abs().max().item<double>();
+}
+
+// The model arguments a golden step file records (model.*, drop_path_rate), as a ModelConfig.
+inline ModelConfig golden_model_config(const nlohmann::ordered_json& j) {
+  const auto& mj = j.at("model");
+  ModelConfig cfg;
+  cfg.dinov2_encoder = mj.at("dinov2_encoder");
+  cfg.idepth_scale = mj.at("idepth_scale");
+  cfg.corr_levels = mj.at("corr_levels");
+  cfg.corr_radius = mj.at("corr_radius");
+  cfg.drop_path_rate = j.at("drop_path_rate");
+  return cfg;
 }
 
 }  // namespace defom::testing

@@ -13,8 +13,9 @@ namespace defom::eval {
 
 struct BenchOptions {
   std::vector<std::pair<int64_t, int64_t>> sizes = {{544, 960}};  // H, W
-  int iters = 32;
-  int scale_iters = 8;
+  // The binaries take these from eval.valid_iters / eval.scale_iters (add_iteration_options).
+  int iters = EvalConfig().valid_iters;
+  int scale_iters = EvalConfig().scale_iters;
   int warmup = 1;
   int repeats = 1;
   int batch = 1;

@@ -17,8 +17,9 @@ struct PredictorOptions {
   std::string ckpt;                 // full DEFOM checkpoint; empty with fill_deterministic
   bool fill_deterministic = false;  // ../shared/golden/FILL.md weights instead of a checkpoint
   bool strict = true;               // strict checkpoint key matching
-  int iters = 32;
-  int scale_iters = 8;
+  // The binaries take these from eval.valid_iters / eval.scale_iters (add_iteration_options).
+  int iters = EvalConfig().valid_iters;
+  int scale_iters = EvalConfig().scale_iters;
   int64_t min_size = 32;  // smaller inputs are refused
 };
 

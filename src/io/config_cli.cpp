@@ -40,8 +40,24 @@ void add_config_options(CLI::App& app, ConfigOptions& opts) {
       ->group(group);
 }
 
+void add_iteration_options(CLI::App& app, ConfigOptions& opts) {
+  auto as_override = [&opts](const std::string& key) {
+    return [&opts, key](const std::string& v) { opts.flag_overrides.push_back(key + "=" + v); };
+  };
+  app.add_option_function<std::string>("--iters", as_override("eval.valid_iters"),
+                                       "update iterations in test mode (default: the config's "
+                                       "eval.valid_iters)")
+      ->type_name("N");
+  app.add_option_function<std::string>("--scale-iters", as_override("eval.scale_iters"),
+                                       "of which the first N are scale updates (default: the "
+                                       "config's eval.scale_iters)")
+      ->type_name("N");
+}
+
 Config resolve_config(const ConfigOptions& opts) {
-  return load_config(opts.config_files, opts.overrides);
+  std::vector<std::string> overrides = opts.overrides;
+  overrides.insert(overrides.end(), opts.flag_overrides.begin(), opts.flag_overrides.end());
+  return load_config(opts.config_files, overrides);
 }
 
 bool maybe_print_config(const ConfigOptions& opts, const Config& cfg, std::ostream& out) {

@@ -21,14 +21,20 @@ struct ConfigOptions {
   std::vector<std::string> config_files;  // --config, in command-line order
   std::vector<std::string> overrides;     // --set, in command-line order
   bool print_config = false;              // --print-config
+  // Overrides from a binary's own flags (add_iteration_options), applied after --set.
+  std::vector<std::string> flag_overrides;
 };
 
 // Registers --config/-c, --set/-s and --print-config on app, writing into opts (which must
 // outlive app.parse()). The options go into a "Configuration" group of the help.
 void add_config_options(CLI::App& app, ConfigOptions& opts);
 
-// load_config(opts.config_files, opts.overrides): defaults -> files -> overrides -> validate.
-// Throws ConfigError.
+// --iters N and --scale-iters N: the test-mode iterations, eval.valid_iters and eval.scale_iters
+// of the configuration (one source for every binary), which these flags override.
+void add_iteration_options(CLI::App& app, ConfigOptions& opts);
+
+// load_config(opts.config_files, opts.overrides + opts.flag_overrides): defaults -> files ->
+// overrides -> validate. Throws ConfigError.
 Config resolve_config(const ConfigOptions& opts);
 
 // If --print-config was given, writes to_yaml(cfg) to out and returns true (the caller then

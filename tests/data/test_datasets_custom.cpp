@@ -176,7 +176,7 @@ TEST(CustomDataset, DepthToDisparityWithFocalLengthBaselineAndScale) {
   c.disparity = "depth";
   c.fx = 500.0;
   c.baseline = 0.12;
-  for (const std::string& f : {"depth.png", "depth.npy", "depth.txt"}) {
+  for (const std::string f : {"depth.png", "depth.npy", "depth.txt"}) {
     SCOPED_TRACE(f);
     t.text("z/list.txt", "left/0.png right/0.png " + f + "\n");
     c.list = t.path("z/list.txt");

@@ -704,10 +704,9 @@ TEST(ConfigFiles, EveryFileLoadsValidatesAndRoundTrips) {
 TEST(ConfigFiles, PaperRecipesTrainBatchNorm) {
   // Every config that reproduces a paper checkpoint trains BatchNorm (SyncBatchNorm across
   // ranks), as the authors' distributed runs did (../shared/REFERENCE.md, Training recipe).
-  for (const char* name :
-       {"sceneflow.yaml", "sceneflow_vitl.yaml", "kitti.yaml", "middlebury_stage1.yaml",
-        "middlebury_stage2.yaml", "eth3d_stage1.yaml", "eth3d_stage2.yaml", "rvc_stage1.yaml",
-        "rvc_stage2.yaml", "rvc.yaml"}) {
+  for (const char* name : {"sceneflow.yaml", "sceneflow_vitl.yaml", "kitti.yaml",
+                           "middlebury_stage1.yaml", "middlebury_stage2.yaml", "eth3d_stage1.yaml",
+                           "eth3d_stage2.yaml", "rvc_stage1.yaml", "rvc_stage2.yaml", "rvc.yaml"}) {
     const Config c = defom::load_config({kSource + "/configs/" + name});
     EXPECT_EQ(c.train.bn_mode, "train") << name;
   }
@@ -853,6 +852,41 @@ TEST(ConfigCli, OptionsLayerInOrder) {
   std::ostringstream out;
   EXPECT_FALSE(defom::maybe_print_config(opts, c, out));
   EXPECT_TRUE(out.str().empty());
+}
+
+TEST(ConfigCli, IterationsComeFromTheConfigAndFlagsOverrideThem) {
+  // One source for the test-mode iterations of every binary: eval.valid_iters/eval.scale_iters.
+  // (defom_infer --config configs/ablation/baseline.yaml used to ask for --scale-iters 0.)
+  const std::string baseline = kSource + "/configs/ablation/baseline.yaml";
+  {
+    CLI::App app("test");
+    defom::ConfigOptions opts;
+    defom::add_config_options(app, opts);
+    defom::add_iteration_options(app, opts);
+    parse(app, {"--config", baseline});
+    const Config c = defom::resolve_config(opts);
+    EXPECT_EQ(c.eval.valid_iters, 32);
+    EXPECT_EQ(c.eval.scale_iters, 0);
+  }
+  {
+    CLI::App app("test");
+    defom::ConfigOptions opts;
+    defom::add_config_options(app, opts);
+    defom::add_iteration_options(app, opts);
+    // The flags win over --set, whatever the order on the command line.
+    parse(app, {"--iters", "7", "--config", baseline, "--set", "eval.valid_iters=9"});
+    EXPECT_EQ(defom::resolve_config(opts).eval.valid_iters, 7);
+  }
+  {
+    CLI::App app("test");
+    defom::ConfigOptions opts;
+    defom::add_config_options(app, opts);
+    defom::add_iteration_options(app, opts);
+    // Scale updates on a model without them are the config's error, naming the key.
+    parse(app, {"--config", baseline, "--scale-iters", "2"});
+    const std::string msg = error_of([&] { defom::resolve_config(opts); });
+    EXPECT_CONTAINS(msg, "eval.scale_iters");
+  }
 }
 
 TEST(ConfigCli, PrintConfigAndErrors) {

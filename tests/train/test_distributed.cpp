@@ -450,13 +450,7 @@ TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = defom::testing::golden_json("train_step_vits_bn.json");
   auto g = defom::testing::golden_tensors("train_step_vits_bn.pt");
-  const auto& mj = j.at("model");
-  ModelConfig cfg;
-  cfg.dinov2_encoder = mj.at("dinov2_encoder");
-  cfg.idepth_scale = mj.at("idepth_scale");
-  cfg.corr_levels = mj.at("corr_levels");
-  cfg.corr_radius = mj.at("corr_radius");
-  cfg.drop_path_rate = 0.0;
+  const ModelConfig cfg = defom::testing::golden_model_config(j);  // drop path 0
   const int iters = j.at("iters"), scale_iters = j.at("scale_iters");
   const double max_lr = j.at("optimizer").at("max_lr"), wd = j.at("optimizer").at("weight_decay");
   train::OneCycleSchedule sched(max_lr, j.at("schedule").at("total_steps"),

@@ -66,17 +66,6 @@ double update_error(const torch::Tensor& ours, const torch::Tensor& before,
   return ((u_ours - u_ref).norm() / u_ref.norm()).item<double>();
 }
 
-ModelConfig step_model_config(const nlohmann::ordered_json& j) {
-  const auto& mj = j.at("model");
-  ModelConfig cfg;
-  cfg.dinov2_encoder = mj.at("dinov2_encoder");
-  cfg.idepth_scale = mj.at("idepth_scale");
-  cfg.corr_levels = mj.at("corr_levels");
-  cfg.corr_radius = mj.at("corr_radius");
-  cfg.drop_path_rate = j.at("drop_path_rate");
-  return cfg;
-}
-
 std::map<std::string, torch::Tensor> parameters_of(models::DEFOMStereo& model) {
   std::map<std::string, torch::Tensor> params;
   for (auto& p : model->named_parameters()) params[p.key()] = p.value();
@@ -154,7 +143,7 @@ TEST(TrainStep, MatchesReferenceStep) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("train_step_vits.json");
   auto g = golden_tensors("train_step_vits.pt");
-  models::DEFOMStereo model(step_model_config(j));
+  models::DEFOMStereo model(defom::testing::golden_model_config(j));
   models::fill_deterministic(*model);
   model->train();
   model->freeze_bn();
@@ -188,7 +177,7 @@ TEST(TrainStep, MatchesReferenceWithBatchNormTraining) {
   auto j = golden_json("train_step_vits_bn.json");
   auto g = golden_tensors("train_step_vits_bn.pt");
   ASSERT_FALSE(j.at("freeze_bn").get<bool>());
-  models::DEFOMStereo model(step_model_config(j));
+  models::DEFOMStereo model(defom::testing::golden_model_config(j));
   models::fill_deterministic(*model);
   model->train();
   const auto keys = j.at("parameters").get<std::vector<std::string>>();
