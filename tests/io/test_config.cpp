@@ -269,7 +269,11 @@ TEST(ConfigOverride, SyntaxErrorsNameTheOverride) {
   msg = error_of([&] { defom::apply_override(c, "train.freeze_bn=true"); });
   EXPECT_CONTAINS(msg, "unknown key 'train.freeze_bn'");
   EXPECT_CONTAINS(msg, "replaced by train.bn_mode");
-  msg = error_of([&] { defom::apply_override(c, "train.bn_mode=sync"); });
+  msg = error_of([&] {
+    Config d = c;
+    defom::apply_override(d, "train.bn_mode=sync");
+    defom::validate(d);  // values are checked once all layers are applied
+  });
   EXPECT_CONTAINS(msg, "train.bn_mode");
   EXPECT_CONTAINS(msg, "train, frozen or until_validation");
 
