@@ -13,6 +13,7 @@
 
 #include "io/config.h"
 #include "io/config_cli.h"
+#include "io/config_test_util.h"
 
 namespace fs = std::filesystem;
 using defom::Config;
@@ -50,25 +51,10 @@ class TempDir {
   fs::path path_;
 };
 
-// The message of the ConfigError that fn throws ("" and a test failure if it throws none).
 template <class F>
 std::string error_of(F&& fn) {
-  try {
-    fn();
-  } catch (const ConfigError& e) {
-    return e.what();
-  } catch (const std::exception& e) {
-    ADD_FAILURE() << "threw a non-ConfigError: " << e.what();
-    return "";
-  }
-  ADD_FAILURE() << "no ConfigError thrown";
-  return "";
+  return defom::testing::config_error_of(std::forward<F>(fn));
 }
-
-#define EXPECT_CONTAINS(haystack, needle)                          \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) \
-      << "expected to find \"" << (needle) << "\" in:\n"           \
-      << (haystack)
 
 Config with_overrides(const std::vector<std::string>& overrides) {
   Config cfg;

@@ -6,6 +6,7 @@
 #include <fstream>
 
 #include "io/config.h"
+#include "io/config_test_util.h"
 #include "test_util.h"
 
 namespace fs = std::filesystem;
@@ -16,19 +17,8 @@ namespace {
 
 template <class F>
 std::string error_of(F&& fn) {
-  try {
-    fn();
-  } catch (const ConfigError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "no ConfigError thrown";
-  return "";
+  return defom::testing::config_error_of(std::forward<F>(fn));
 }
-
-#define EXPECT_CONTAINS(haystack, needle)                          \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) \
-      << "expected to find \"" << (needle) << "\" in:\n"           \
-      << (haystack)
 
 std::string write(const defom::testing::TempDir& d, const std::string& name,
                   const std::string& text) {
