@@ -36,14 +36,13 @@ std::string state_key(const torch::Tensor& p) {
 }
 
 // Every parameter and buffer of the model once (shared modules appear once), in module order.
-std::vector<torch::Tensor> unique_tensors(const torch::nn::Module& m, bool buffers_only) {
+std::vector<torch::Tensor> unique_tensors(const torch::nn::Module& m) {
   std::vector<torch::Tensor> out;
   std::set<const void*> seen;
   auto add = [&](const torch::Tensor& t) {
     if (t.defined() && seen.insert(t.unsafeGetTensorImpl()).second) out.push_back(t);
   };
-  if (!buffers_only)
-    for (const auto& p : m.parameters()) add(p);
+  for (const auto& p : m.parameters()) add(p);
   for (const auto& b : m.buffers()) add(b);
   return out;
 }
@@ -148,7 +147,7 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
           "on all of them)");
     }
     // DDP's initial synchronisation: rank 0's parameters and buffers everywhere.
-    dist.broadcast(unique_tensors(*model_, /*buffers_only=*/false));
+    dist.broadcast(unique_tensors(*model_));
     log << "distributed: " << world << " ranks (Gloo), " << cfg_.train.batch_size / world
         << " of the batch of " << cfg_.train.batch_size << " on each\n";
   }
