@@ -76,7 +76,7 @@ add_library(defom INTERFACE)
 target_link_libraries(defom INTERFACE defomlib_train)
 
 # Thin binaries: they parse flags and call the library.
-foreach(app defom_train defom_eval defom_infer defom_bench defom_synth defom_demo)
+foreach(app defom_train defom_eval defom_infer defom_bench defom_synth defom_demo defom_sweep)
   add_executable(${app} apps/${app}.cpp)
   target_link_libraries(${app} PRIVATE defom CLI11::CLI11)
   target_compile_options(${app} PRIVATE ${DEFOM_WARNINGS})

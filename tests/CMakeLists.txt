@@ -36,6 +36,11 @@ defom_test(test_eval defomlib_eval eval/*.cpp)
 defom_test(test_train defomlib_train train/*.cpp)
 defom_test(test_apps defom apps/*.cpp)
 
+# apps/test_sweep_cli.cpp runs the real defom_sweep binary.
+if(TARGET test_apps)
+  add_dependencies(test_apps defom_sweep)
+endif()
+
 # train/test_kill_during_checkpoint.cpp runs the real defom_train binary.
 if(TARGET test_train)
   add_dependencies(test_train defom_train)

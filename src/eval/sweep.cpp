@@ -90,10 +90,34 @@ std::string sweep_table(const std::vector<nlohmann::json>& variants) {
       cols.push_back(c);
     }
   }
+  // Sweeps that train (train/experiments.h): a column per grid key and the training time.
+  std::vector<std::string> grid_keys;
+  bool trained = false;
+  for (const auto& v : variants) {
+    if (v.contains("grid") && v["grid"].is_object()) {
+      // In the sweep's axis order when the document records it (its "grid" object is sorted).
+      std::vector<std::string> keys;
+      if (v.contains("grid_order") && v["grid_order"].is_array()) {
+        for (const auto& k : v["grid_order"]) keys.push_back(k.get<std::string>());
+      }
+      for (const auto& item : v["grid"].items()) keys.push_back(item.key());
+      for (const auto& k : keys) {
+        if (std::find(grid_keys.begin(), grid_keys.end(), k) == grid_keys.end())
+          grid_keys.push_back(k);
+      }
+    }
+    trained = trained || v.contains("train");
+  }
   std::ostringstream o;
-  o << "| variant | CCE | CFE | DI | SU | trainable params (M) | time 960x540 (s) |";
+  o << "| variant | CCE | CFE | DI | SU |";
+  for (const auto& k : grid_keys) o << " " << k << " |";
+  o << " trainable params (M) | time 960x540 (s) |";
+  if (trained) o << " training (s) |";
   for (const auto& c : cols) o << " " << c.header << " |";
-  o << "\n|---|:-:|:-:|:-:|:-:|---:|---:|";
+  o << "\n|---|:-:|:-:|:-:|:-:|";
+  for (size_t i = 0; i < grid_keys.size(); ++i) o << ":-:|";
+  o << "---:|---:|";
+  if (trained) o << "---:|";
   for (size_t i = 0; i < cols.size(); ++i) o << "---:|";
   o << "\n";
   for (const auto& v : variants) {
@@ -105,12 +129,22 @@ std::string sweep_table(const std::vector<nlohmann::json>& variants) {
     o << "| " << v.value("variant", std::string("?")) << " | " << flag("use_defom_context") << " | "
       << flag("use_defom_feature") << " | " << flag("depth_init") << " | " << flag("scale_update")
       << " | ";
+    for (const auto& k : grid_keys) {
+      const bool has = v.contains("grid") && v["grid"].is_object() && v["grid"].contains(k);
+      o << (has ? v["grid"][k].get<std::string>() : std::string("-")) << " | ";
+    }
     if (m.contains("trainable_parameters")) {
       o << fixed(m["trainable_parameters"].get<double>() / 1e6, 2);
     } else {
       o << "n/a";
     }
     o << " | " << (v.contains("time_960x540_s") ? number_or(v["time_960x540_s"], 3) : "-") << " |";
+    if (trained) {
+      o << " "
+        << (v.contains("train") ? number_or(v["train"].value("seconds", nlohmann::json()), 0)
+                                : std::string("-"))
+        << " |";
+    }
     for (const auto& c : cols) {
       std::string cell = "n/a";
       if (v.contains("datasets") && v["datasets"].contains(c.key)) {

@@ -466,11 +466,10 @@ TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
     std::map<std::string, torch::Tensor> grads, state;
   };
   // One process's run on samples [lo, hi) of the batch; `d` null for the single process, which
-  // runs the same SyncBatchNorm computation over a group of itself. (ATen's batch_norm, which
-  // the single-process golden test matches, differs from it in this model by up to 3.6e-2 of
-  // the largest element on cnet.layer3.1.conv1.weight's gradient after one step, while the two
-  // agree to 2e-7 on isolated BatchNorm layers and chains, and our float computation agrees
-  // with the same in float64 to 2e-6: an open question, see the #15 notes.)
+  // runs the same SyncBatchNorm computation over a group of itself. (Not ATen's batch_norm: its
+  // rounding differs from ours by ~1e-7, layer by layer the two agree to 2e-7 forward and
+  // backward, but in this step one output of cnet.layer3.1.norm1 sits 5e-7 from ReLU's kink and
+  // any 1-ulp change upstream flips it, moving cnet.layer3.1.conv1.weight's gradient by 3.6e-2.)
   auto train = [&](int64_t lo, int64_t hi, train::Distributed* d) {
     Result r;
     models::DEFOMStereo model(cfg);

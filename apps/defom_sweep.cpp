@@ -1,0 +1,80 @@
+// defom_sweep: train and evaluate every variant of an experiment (a folder of configs and/or a
+// grid of overrides) with one budget; resumable; one table (train/experiments.h).
+#include <CLI/CLI.hpp>
+#include <iostream>
+
+#include "io/config_cli.h"
+#include "models/runtime.h"
+#include "train/experiments.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "defom_sweep: train and evaluate every variant of an experiment with one budget.\n"
+      "Variants: each config of --configs DIR (then the --config files: the shared budget and "
+      "data) and/or each point of "
+      "the --grid axes. Each is trained into <out>/checkpoints/<variant>/, resumed if a previous "
+      "sweep was interrupted, skipped if it finished, evaluated; <out>/sweep.md and sweep.json "
+      "hold the table of all finished variants, rewritten as each ends.\n"
+      "Example (paper Table 3 on the synthetic set, 300 steps each):\n"
+      "  defom_sweep --configs configs/ablation --config configs/sweep_synthetic.yaml --steps 300 "
+      "--out results/ablation"};
+  defom::ConfigOptions config_opts;
+  defom::add_config_options(app, config_opts);
+  defom::train::TrainingSweepOptions opts;
+  std::vector<std::string> grid;
+  int64_t steps = 0;
+  int seed = -1, threads = 0;
+  bool table_only = false;
+  std::string on_error = "stop";
+  app.add_option("--configs", opts.config_dir,
+                 "folder of variant configs (*.yaml, e.g. configs/ablation): one variant each");
+  app.add_option("--grid", grid,
+                 "KEY=V1,V2,... : one variant per value (repeatable: the product of all axes; "
+                 "commas inside [..] stay in a value)");
+  app.add_option("--out", opts.out, "the sweep's folder (checkpoints, logs, results, table)")
+      ->required();
+  app.add_option("--steps", steps, "training steps of every variant (train.num_steps)")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--seed", seed, "seed of every variant (train.seed)");
+  app.add_option("--dataset", opts.datasets,
+                 "evaluation dataset (repeatable; default each variant's eval.datasets)");
+  app.add_option("--res", opts.res, "Middlebury resolution full|half|quarter (F|H|Q)");
+  app.add_option("--limit", opts.evaluate.limit, "evaluate the first N images of each dataset");
+  app.add_option("--on-error", on_error, "a bad evaluation sample: stop (default) or skip")
+      ->check(CLI::IsMember({"stop", "skip"}));
+  app.add_flag("--time-960x540", opts.time_forward, "also time one 960x540 forward per variant");
+  app.add_option("--rank", opts.rank, "this process's share: variants k with k % world == rank");
+  app.add_option("--world", opts.world, "number of processes sharing the sweep (default 1)");
+  app.add_flag("--stop-on-error", opts.stop_on_variant_error,
+               "stop at the first failing variant (default: report it, run the rest)");
+  app.add_flag("--table-only", table_only,
+               "only write the table of the results present under --out (e.g. after a split "
+               "sweep) and exit");
+  app.add_option("--threads", threads, "intra-op threads (default: all cores)");
+  CLI11_PARSE(app, argc, argv);
+  try {
+    opts.base_configs = config_opts.config_files;
+    opts.overrides = config_opts.overrides;
+    if (steps > 0) opts.overrides.push_back("train.num_steps=" + std::to_string(steps));
+    if (seed >= 0) opts.overrides.push_back("train.seed=" + std::to_string(seed));
+    for (const auto& g : grid) opts.grid.push_back(defom::train::parse_grid_axis(g));
+    opts.evaluate.stop_on_error = on_error == "stop";
+    if (config_opts.print_config) {
+      for (const auto& v : defom::train::list_variants(opts))
+        std::cout << "# variant " << v.name << "\n" << defom::to_yaml(v.config) << "\n";
+      return 0;
+    }
+    if (table_only) {
+      const auto doc = defom::train::write_training_sweep_table(opts);
+      std::cout << doc["table"].get<std::string>();
+      if (!doc["pending"].empty()) std::cout << "pending: " << doc["pending"].dump() << "\n";
+      return 0;
+    }
+    defom::models::configure_runtime(threads);
+    const auto doc = defom::train::run_training_sweep(opts, std::cout);
+    return doc["failed"].get<int>() > 0 ? 1 : 0;
+  } catch (const std::exception& e) {
+    std::cerr << "defom_sweep: error: " << e.what() << "\n";
+    return 1;
+  }
+}
