@@ -1,22 +1,32 @@
-// defom_bench: forward time per stage, GFLOP/s against the machine's convolution peak, peak RSS.
+// defom_bench: forward time per stage, GFLOP/s against the machine's convolution peak, peak RSS;
+// --train: the training step by phase; --loader: the training data loader's throughput.
 #include <torch/torch.h>
 
 #include <CLI/CLI.hpp>
 #include <iostream>
+#include <tuple>
 
 #include "eval/bench.h"
 #include "io/config_cli.h"
 #include "models/runtime.h"
+#include "train/bench_train.h"
 
 int main(int argc, char** argv) {
   CLI::App app{
-      "defom_bench: time the DEFOM-Stereo forward (test mode, deterministic weights) per stage"};
+      "defom_bench: time the DEFOM-Stereo forward (test mode, deterministic weights) per stage;\n"
+      "--train: one training step instead (random images, dense ground truth, AdamW; default "
+      "batch 2, 256x512, train.train_iters/scale_iters, train.bn_mode, train.channels_last); "
+      "--loader N: N batches of the real training loader (train.* data, crop, workers)"};
   defom::ConfigOptions config_opts;
   defom::add_config_options(app, config_opts);
   defom::eval::BenchOptions opts;
   std::vector<std::string> sizes;
   int threads = 0;
-  app.add_option("--size", sizes, "HxW, repeatable (default 544x960)");
+  bool train = false;
+  int loader_batches = 0;
+  app.add_flag("--train", train, "time the training step (see above)");
+  app.add_option("--loader", loader_batches, "time N batches of the training data loader");
+  app.add_option("--size", sizes, "HxW, repeatable (default 544x960; --train: 256x512)");
   defom::add_iteration_options(app, config_opts);
   app.add_option("--warmup", opts.warmup, "warm-up forwards (the first also counts FLOPs)")
       ->capture_default_str();
@@ -42,6 +52,25 @@ int main(int argc, char** argv) {
         if (x == std::string::npos) throw std::invalid_argument("--size " + s + ": expected HxW");
         opts.sizes.emplace_back(std::stoll(s.substr(0, x)), std::stoll(s.substr(x + 1)));
       }
+    }
+    if (loader_batches > 0) {
+      defom::train::run_loader_benchmark(cfg, loader_batches, std::cout);
+      if (!train) return 0;
+    }
+    if (train) {
+      defom::train::TrainBenchOptions t;
+      if (!sizes.empty()) std::tie(t.height, t.width) = opts.sizes.front();
+      if (app.count("--batch")) t.batch = opts.batch;
+      // --iters / --scale-iters count here as the training iterations.
+      t.iters = app.count("--iters") ? cfg.eval.valid_iters : cfg.train.train_iters;
+      t.scale_iters = app.count("--scale-iters") ? cfg.eval.scale_iters : cfg.train.scale_iters;
+      t.warmup = opts.warmup;
+      t.repeats = opts.repeats;
+      t.channels_last = cfg.train.channels_last && app.count("--nchw") == 0;
+      t.bn_mode = cfg.train.bn_mode == "frozen" ? "frozen" : "train";
+      t.measure_peak = opts.measure_peak;
+      defom::train::run_train_benchmark(cfg.model, t, std::cout);
+      return 0;
     }
     defom::eval::run_benchmark(cfg.model, opts, std::cout);
   } catch (const std::exception& e) {

@@ -1,5 +1,6 @@
 #include "train/step.h"
 
+#include <chrono>
 #include <cmath>
 #include <stdexcept>
 
@@ -36,17 +37,29 @@ double clip_grad_norm(const std::vector<torch::Tensor>& params, double max_norm)
 StepStats train_step(models::DEFOMStereo& model, torch::optim::AdamW& opt,
                      const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& gt,
                      const torch::Tensor& valid, int iters, int scale_iters, double lr, double clip,
-                     const GradientHook& after_backward) {
+                     const GradientHook& after_backward, StepTimes* times) {
+  using clock = std::chrono::steady_clock;
+  auto mark = clock::now();
+  // Adds the seconds since the last mark to `slot` (when timing).
+  const auto lap = [&](double StepTimes::*slot) {
+    if (!times) return;
+    const auto t = clock::now();
+    times->*slot += std::chrono::duration<double>(t - mark).count();
+    mark = t;
+  };
   opt.zero_grad();
   auto preds = model->forward(left, right, iters, scale_iters, /*test_mode=*/false);
+  lap(&StepTimes::forward);
   auto seq = sequence_loss(preds, gt, valid);
   StepStats stats;
   stats.loss = seq.loss.item<double>();
+  lap(&StepTimes::loss);
   stats.metrics = seq.metrics;
   stats.lr = lr;
   if (!std::isfinite(stats.loss))
     throw std::runtime_error("non-finite loss " + std::to_string(stats.loss));
   seq.loss.backward();
+  lap(&StepTimes::backward);
   std::vector<torch::Tensor> params;
   for (const auto& group : opt.param_groups()) {
     for (const auto& p : group.params()) params.push_back(p);
@@ -59,6 +72,7 @@ StepStats train_step(models::DEFOMStereo& model, torch::optim::AdamW& opt,
   }
   set_learning_rate(opt, lr);
   opt.step();
+  lap(&StepTimes::optimizer);
   for (auto& p : preds) stats.predictions.push_back(p.detach());
   return stats;
 }

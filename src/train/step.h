@@ -35,12 +35,18 @@ double clip_grad_norm(const std::vector<torch::Tensor>& params, double max_norm)
 // averages their gradients over the ranks there (DDP), so clipping sees the global gradient.
 using GradientHook = std::function<void(const std::vector<torch::Tensor>& params)>;
 
+// Wall seconds of one step's phases (CPU work is synchronous, so each is exact); set by
+// train_step when given (defom_bench --train).
+struct StepTimes {
+  double forward = 0, loss = 0, backward = 0, optimizer = 0;  // optimizer: hook, clip, AdamW
+};
+
 // Runs one step at learning rate `lr`. The model must already be in train mode with its
 // BatchNorm frozen as the caller wants it. Throws std::runtime_error if the loss or the
 // gradient norm is not finite (nothing is updated then); exceptions of the hook propagate.
 StepStats train_step(models::DEFOMStereo& model, torch::optim::AdamW& opt,
                      const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& gt,
                      const torch::Tensor& valid, int iters, int scale_iters, double lr, double clip,
-                     const GradientHook& after_backward = {});
+                     const GradientHook& after_backward = {}, StepTimes* times = nullptr);
 
 }  // namespace defom::train

@@ -1,0 +1,118 @@
+#include "train/bench_train.h"
+
+#include <torch/torch.h>
+
+#include <chrono>
+#include <iomanip>
+
+#include "data/datasets.h"
+#include "data/loader.h"
+#include "eval/bench.h"
+#include "models/defom_stereo.h"
+#include "models/fill.h"
+#include "train/step.h"
+
+namespace defom::train {
+
+namespace {
+
+double now() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+}  // namespace
+
+TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOptions& opts,
+                                     std::ostream& log) {
+  if (opts.bn_mode != "train" && opts.bn_mode != "frozen")
+    throw std::invalid_argument("--train: bn_mode must be train or frozen, got " + opts.bn_mode);
+  if (opts.repeats < 1) throw std::invalid_argument("--train: --repeats must be at least 1");
+  torch::manual_seed(1234);
+  models::DEFOMStereo model(cfg);
+  models::fill_deterministic(*model);
+  if (opts.channels_last) model->to_channels_last();
+  model->train();
+  if (opts.bn_mode == "frozen") model->freeze_bn();
+  auto opt = make_adamw(model, 2e-4, 1e-5);
+  const auto left = torch::rand({opts.batch, 3, opts.height, opts.width}) * 255;
+  const auto right = torch::rand({opts.batch, 3, opts.height, opts.width}) * 255;
+  const auto gt = torch::rand({opts.batch, 1, opts.height, opts.width}) * 64;
+  const auto valid = torch::ones({opts.batch, opts.height, opts.width});
+  log << std::fixed << "training step: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
+      << model->count_parameters(true) / 1e6 << "M trainable parameters; batch " << opts.batch
+      << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("
+      << opts.scale_iters << " scale updates); BatchNorm " << opts.bn_mode << "; "
+      << (opts.channels_last ? "channels-last" : "NCHW") << "; " << cfg.precision << "; "
+      << torch::get_num_threads() << " threads\n";
+  auto step = [&](StepTimes* t) {
+    train_step(model, *opt, left, right, gt, valid, opts.iters, opts.scale_iters, 2e-4, 1.0, {}, t);
+  };
+  TrainBenchResult r;
+  // The FLOPs of one train-mode forward (with autograd recording, as in the step).
+  r.forward_gflop = eval::count_gflop(
+      [&] { model->forward(left, right, opts.iters, opts.scale_iters, /*test_mode=*/false); });
+  for (int i = 0; i < opts.warmup; ++i) {
+    const double t0 = now();
+    step(nullptr);
+    log << "warm-up step " << i + 1 << ": " << std::setprecision(2) << now() - t0 << " s\n"
+        << std::flush;
+  }
+  StepTimes times;
+  const double t0 = now();
+  for (int i = 0; i < opts.repeats; ++i) step(&times);
+  r.seconds = (now() - t0) / opts.repeats;
+  r.forward = times.forward / opts.repeats;
+  r.loss = times.loss / opts.repeats;
+  r.backward = times.backward / opts.repeats;
+  r.optimizer = times.optimizer / opts.repeats;
+  r.peak_rss_gib = eval::peak_rss_gib();
+  // A step's work is ~3 forwards (the backward computes input and weight gradients).
+  const double step_gflop = 3 * r.forward_gflop;
+  log << std::setprecision(3) << r.seconds << " s per step (mean of " << opts.repeats << "), "
+      << std::setprecision(1) << r.forward_gflop << " GFLOP per forward, ~" << step_gflop
+      << " GFLOP per step (3x forward), " << step_gflop / r.seconds << " GFLOP/s\n";
+  for (const auto& [name, t] : {std::pair<const char*, double>{"data", 0.0},
+                                {"forward", r.forward},
+                                {"loss", r.loss},
+                                {"backward", r.backward},
+                                {"clip+AdamW", r.optimizer}}) {
+    log << "  " << std::left << std::setw(11) << name << std::right << std::setprecision(3)
+        << std::setw(9) << t << " s  " << std::setprecision(1) << std::setw(5)
+        << 100.0 * t / r.seconds << " %\n";
+  }
+  if (opts.measure_peak) {
+    auto [nchw, cl] = eval::conv_peak_gflops();
+    log << "practical peak, 3x3 conv 384->128 at 136x240: " << std::setprecision(0) << nchw
+        << " GFLOP/s NCHW, " << cl << " GFLOP/s channels-last\n";
+  }
+  log << "peak RSS: " << std::setprecision(2) << r.peak_rss_gib << " GiB\n";
+  return r;
+}
+
+LoaderBenchResult run_loader_benchmark(const Config& cfg, int batches, std::ostream& log) {
+  if (batches < 1) throw std::invalid_argument("--loader: need at least 1 batch");
+  const auto& tc = cfg.train;
+  std::shared_ptr<const data::StereoDataset> ds =
+      data::make_training_mix(tc.train_datasets, tc.folds(), cfg.data);
+  auto lopts = data::LoaderOptions::training(tc);
+  data::Loader loader(ds, lopts);
+  log << std::fixed << "loader: " << ds->name() << " (" << ds->size() << " samples), batch "
+      << tc.batch_size << ", crop " << tc.image_size[0] << "x" << tc.image_size[1] << ", "
+      << tc.num_workers << " workers, augmentation on\n";
+  if (!loader.next()) throw std::runtime_error("--loader: the loader returned no batch");
+  LoaderBenchResult r;
+  const double t0 = now();
+  for (int i = 0; i < batches; ++i) {
+    auto b = loader.next();
+    if (!b) break;
+    r.samples += b->left.size(0);
+  }
+  r.seconds = now() - t0;
+  log << r.samples << " samples in " << std::setprecision(2) << r.seconds
+      << " s: " << std::setprecision(1) << r.samples_per_s() << " samples/s ("
+      << std::setprecision(3) << tc.batch_size / std::max(r.samples_per_s(), 1e-9)
+      << " s per batch)\n";
+  return r;
+}
+
+}  // namespace defom::train

@@ -1,0 +1,63 @@
+// defom_bench --train / --loader (train/bench_train.h): the phases of a timed step account for
+// the step's time, FLOPs are counted, and the loader benchmark delivers what it says.
+#include <gtest/gtest.h>
+
+#include <sstream>
+
+#include "data/synth.h"
+#include "test_util.h"
+#include "train/bench_train.h"
+
+using namespace defom;
+
+TEST(TrainBench, PhasesAccountForTheStep) {
+  ModelConfig cfg;
+  cfg.use_defom_context = cfg.use_defom_feature = cfg.depth_init = cfg.scale_update = false;
+  cfg.hidden_dims = {32, 32, 32};
+  cfg.n_gru_layers = 1;
+  train::TrainBenchOptions o;
+  o.batch = 1;
+  o.height = 32;
+  o.width = 64;
+  o.iters = 2;
+  o.scale_iters = 0;
+  o.warmup = 0;  // the FLOP-counting forward warms up
+  o.repeats = 2;
+  o.measure_peak = false;
+  std::ostringstream log;
+  const auto r = train::run_train_benchmark(cfg, o, log);
+  for (double t : {r.forward, r.loss, r.backward, r.optimizer}) EXPECT_GT(t, 0.0) << log.str();
+  const double phases = r.forward + r.loss + r.backward + r.optimizer;
+  // The phases cover the step but for the loop around it (measured: 99.9 %).
+  EXPECT_LE(phases, r.seconds * 1.0001) << log.str();
+  EXPECT_GE(phases, r.seconds * 0.95) << log.str();
+  EXPECT_GT(r.forward_gflop, 0.0);
+  EXPECT_GT(r.peak_rss_gib, 0.0);
+  EXPECT_NE(log.str().find("s per step (mean of 2)"), std::string::npos) << log.str();
+  EXPECT_NE(log.str().find("clip+AdamW"), std::string::npos) << log.str();
+  o.bn_mode = "until_validation";
+  EXPECT_THROW(train::run_train_benchmark(cfg, o, log), std::invalid_argument);
+}
+
+TEST(TrainBench, LoaderDeliversTheBatchesItTimes) {
+  defom::testing::TempDir tmp("bench_loader");
+  data::SynthOptions s;
+  s.out = tmp.file("Synthetic");
+  s.train = 4;
+  s.test = 1;
+  s.height = 64;
+  s.width = 128;
+  s.max_disp = 16;
+  s.texture_dir = "";
+  data::generate_synthetic(s);
+  Config cfg;
+  cfg.data.roots["sceneflow"] = s.out;
+  cfg.train.batch_size = 2;
+  cfg.train.image_size = {32, 64};
+  cfg.train.num_workers = 1;
+  std::ostringstream log;
+  const auto r = train::run_loader_benchmark(cfg, 3, log);
+  EXPECT_EQ(r.samples, 6) << log.str();
+  EXPECT_GT(r.samples_per_s(), 0.0);
+  EXPECT_NE(log.str().find("6 samples in"), std::string::npos) << log.str();
+}
