@@ -4,7 +4,7 @@
 
 #include <sstream>
 
-#include "data/synth.h"
+#include "synth_util.h"
 #include "test_util.h"
 #include "train/bench_train.h"
 
@@ -41,14 +41,7 @@ TEST(TrainBench, PhasesAccountForTheStep) {
 
 TEST(TrainBench, LoaderDeliversTheBatchesItTimes) {
   defom::testing::TempDir tmp("bench_loader");
-  data::SynthOptions s;
-  s.out = tmp.file("Synthetic");
-  s.train = 4;
-  s.test = 1;
-  s.height = 64;
-  s.width = 128;
-  s.max_disp = 16;
-  s.texture_dir = "";
+  const auto s = defom::testing::small_synth(tmp.file("Synthetic"), 4, 1, 16);
   data::generate_synthetic(s);
   Config cfg;
   cfg.data.roots["sceneflow"] = s.out;

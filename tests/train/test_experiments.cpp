@@ -10,10 +10,10 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "data/synth.h"
 #include "eval/eval_cli.h"
 #include "eval/predictor.h"
 #include "io/checkpoint.h"
+#include "synth_util.h"
 #include "test_util.h"
 #include "train/experiments.h"
 #include "train/trainer.h"
@@ -32,14 +32,7 @@ void write_text(const std::string& path, const std::string& text) {
 const std::string& synthetic_root() {
   static defom::testing::TempDir dir("sweep_data");
   static const std::string root = [] {
-    data::SynthOptions o;
-    o.out = dir.file("Synthetic");
-    o.train = 4;
-    o.test = 2;
-    o.height = 64;
-    o.width = 128;
-    o.max_disp = 24;
-    o.texture_dir = "";  // procedural textures: fast, no dependency on opencv-doc
+    const auto o = defom::testing::small_synth(dir.file("Synthetic"), 4, 2);
     data::generate_synthetic(o);
     return o.out;
   }();

@@ -12,6 +12,7 @@
 #include "data/synth.h"
 #include "eval/eval_cli.h"
 #include "io/formats.h"
+#include "synth_util.h"
 #include "test_util.h"
 #include "train/trainer.h"
 
@@ -21,16 +22,7 @@ namespace fs = std::filesystem;
 namespace {
 
 data::SynthOptions synth_options(const std::string& out, const std::string& layout) {
-  data::SynthOptions o;
-  o.out = out;
-  o.train = 4;
-  o.test = 3;
-  o.height = 64;
-  o.width = 128;
-  o.max_disp = 24;
-  o.texture_dir = "";  // procedural textures: fast, no dependency on opencv-doc
-  o.layout = layout;
-  return o;
+  return defom::testing::small_synth(out, 4, 3, 24, layout);
 }
 
 Config finetune_config(const std::string& dir, const std::string& list_root) {
