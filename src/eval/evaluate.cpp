@@ -281,9 +281,10 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
         log << protocol.display_name << " " << (i + 1) << "/" << n << " " << files.left << ": ";
         if (m.all.ok()) {
           const auto& v = *m.all.values;
+          // "Bad3", "Bad0.5": the threshold as written, not in the fixed format of the numbers.
           log << std::fixed << std::setprecision(4) << "EPE " << v.epe << ", Bad"
-              << protocol.bad_threshold << " " << std::setprecision(2) << 100.0 * v.bad_protocol
-              << "%";
+              << std::defaultfloat << protocol.bad_threshold << std::fixed << " "
+              << std::setprecision(2) << 100.0 * v.bad_protocol << "%";
         } else {
           log << status_name(m.all.status);
         }

@@ -272,6 +272,10 @@ TEST_F(EvalTrees, EveryDatasetMatchesIndependentMetrics) {
 
   // The JSON file holds the returned document.
   EXPECT_EQ(nlohmann::json::parse(slurp(ro.json_out)), doc);
+  // Per-image lines name the protocol's threshold as written (KITTI Bad3, ETH3D Bad1).
+  EXPECT_NE(log.str().find(", Bad3 "), std::string::npos) << log.str();
+  EXPECT_NE(log.str().find(", Bad1 "), std::string::npos) << log.str();
+  EXPECT_EQ(log.str().find(", Bad3.0000"), std::string::npos) << log.str();
   EXPECT_EQ(doc["model"]["trainable_parameters"].get<int64_t>(),
             predictor_->model()->count_parameters(true));
 
