@@ -36,7 +36,8 @@ set(DEFOM_WARNINGS -Wall -Wextra)
 # `defom` is the one target everything else links: it carries all of them.
 #   defomlib_base   torch-free core: configuration, file formats, utilities, stereo geometry
 #   defomlib_io     checkpoints and tensor files (LibTorch)
-#   defomlib_models / defomlib_data / defomlib_train / defomlib_eval
+#   defomlib_models / defomlib_data / defomlib_eval / defomlib_train
+#   defomlib_tools  the quickstart demo and the benchmark driver (src/tools/)
 function(defom_library name)
   set(srcs)
   foreach(pattern ${ARGN})
@@ -72,8 +73,11 @@ target_link_libraries(defomlib_train PUBLIC defomlib_eval)
 # declares it only under USE_C10D_GLOO and includes <gloo/...> (Debian's libgloo-dev).
 target_compile_definitions(defomlib_train PRIVATE USE_C10D_GLOO USE_DISTRIBUTED)
 
+defom_library(defomlib_tools tools/*.cpp)
+target_link_libraries(defomlib_tools PUBLIC defomlib_eval)
+
 add_library(defom INTERFACE)
-target_link_libraries(defom INTERFACE defomlib_train)
+target_link_libraries(defom INTERFACE defomlib_train defomlib_tools)
 
 # Thin binaries: they parse flags and call the library.
 foreach(app defom_train defom_eval defom_infer defom_bench defom_synth defom_demo)

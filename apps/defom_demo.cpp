@@ -8,7 +8,7 @@
 #include <iostream>
 
 #include "data/datasets.h"
-#include "eval/demo.h"
+#include "tools/demo.h"
 #include "eval/evaluate.h"
 #include "eval/visualize.h"
 #include "io/config_cli.h"

@@ -1,4 +1,4 @@
-#include "eval/demo.h"
+#include "tools/demo.h"
 
 #include <iomanip>
 #include <opencv2/calib3d.hpp>

@@ -1,4 +1,4 @@
-#include "eval/bench.h"
+#include "tools/bench.h"
 
 #include <ATen/record_function.h>
 #include <sys/resource.h>
