@@ -50,7 +50,7 @@ function(defom_library name)
   set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
 endfunction()
 
-defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp geom/*.cpp)
+defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp geometry/*.cpp)
 target_include_directories(defomlib_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(defomlib_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json Threads::Threads CLI11::CLI11)
 
@@ -64,7 +64,9 @@ target_link_libraries(defomlib_models PUBLIC defomlib_io OpenMP::OpenMP_CXX)
 defom_library(defomlib_data data/*.cpp)
 target_link_libraries(defomlib_data PUBLIC defomlib_models)
 
-defom_library(defomlib_eval eval/*.cpp)
+# src/infer/ (the Predictor and defom_infer's pair handling) shares the library with src/eval/:
+# evaluation runs the Predictor, inference colourises through eval/visualize.
+defom_library(defomlib_eval infer/*.cpp eval/*.cpp)
 target_link_libraries(defomlib_eval PUBLIC defomlib_data)
 
 defom_library(defomlib_train train/*.cpp)

@@ -4,7 +4,7 @@
 #include <CLI/CLI.hpp>
 #include <iostream>
 
-#include "eval/infer.h"
+#include "infer/infer.h"
 #include "io/config_cli.h"
 #include "models/runtime.h"
 

@@ -28,13 +28,13 @@ function(defom_test name lib)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 900)
 endfunction()
 
-defom_test(test_base defomlib_base util/*.cpp io/test_config*.cpp io/test_formats*.cpp geom/*.cpp)
+defom_test(test_base defomlib_base util/*.cpp io/test_config*.cpp io/test_formats*.cpp geometry/*.cpp)
 defom_test(test_io defomlib_io io/test_checkpoint*.cpp io/test_tensor*.cpp)
 defom_test(test_models defomlib_models models/*.cpp)
 defom_test(test_data defomlib_data data/*.cpp)
 defom_test(test_eval defomlib_eval eval/*.cpp)
 defom_test(test_train defomlib_train train/*.cpp)
-defom_test(test_apps defom apps/*.cpp)
+defom_test(test_infer defomlib_eval infer/*.cpp)
 
 # train/test_kill_during_checkpoint.cpp runs the real defom_train binary.
 if(TARGET test_train)

@@ -11,7 +11,7 @@
 
 #include "data/datasets.h"
 #include "eval/evaluate.h"
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 #include "io/checkpoint.h"
 #include "io/formats.h"
 #include "models/dpt.h"

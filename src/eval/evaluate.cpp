@@ -10,7 +10,7 @@
 
 #include "eval/submission.h"
 #include "eval/visualize.h"
-#include "geom/confidence.h"
+#include "geometry/confidence.h"
 #include "io/formats.h"
 
 namespace defom::eval {

@@ -18,7 +18,7 @@
 
 #include "data/dataset.h"
 #include "eval/metrics.h"
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 
 namespace defom::eval {
 
@@ -43,7 +43,7 @@ struct EvaluateOptions {
   bool stop_on_error = true;  // false: report a bad sample and continue
   int64_t limit = -1;         // evaluate only the first N samples (-1: all)
   Shard shard;                // count > 1: this rank's share only (see Shard)
-  // Left-right consistency confidence (geom/confidence.h): a second forward per image on the
+  // Left-right consistency confidence (geometry/confidence.h): a second forward per image on the
   // mirrored, swapped pair; its sparsification curve over all valid pixels of the dataset.
   bool confidence = false;
   double lr_tau = 1.0;

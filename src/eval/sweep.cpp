@@ -7,7 +7,7 @@
 #include <sstream>
 #include <stdexcept>
 
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 #include "util/atomic_file.h"
 
 namespace defom::eval {

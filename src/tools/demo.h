@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "eval/metrics.h"
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 
 namespace defom::eval {
 

@@ -14,7 +14,7 @@
 
 #include "data/datasets_test_util.h"
 #include "eval/dav2_affine.h"
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 #include "io/formats.h"
 #include "models/dpt.h"
 #include "models/fill.h"

@@ -1,4 +1,4 @@
-#include "geom/calib.h"
+#include "geometry/calib.h"
 
 #include <yaml-cpp/yaml.h>
 

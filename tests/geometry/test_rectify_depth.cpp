@@ -13,9 +13,9 @@
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
-#include "geom/calib.h"
-#include "geom/depth.h"
-#include "geom/rectify.h"
+#include "geometry/calib.h"
+#include "geometry/depth.h"
+#include "geometry/rectify.h"
 #include "io/formats.h"
 #include "test_util.h"
 

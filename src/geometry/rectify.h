@@ -5,7 +5,7 @@
 #include <opencv2/core.hpp>
 #include <string>
 
-#include "geom/calib.h"
+#include "geometry/calib.h"
 
 namespace defom::geom {
 

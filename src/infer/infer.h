@@ -7,7 +7,7 @@
 #include <string>
 #include <vector>
 
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 
 namespace defom::eval {
 
@@ -27,11 +27,11 @@ struct InferOptions {
   double scale = 1.0;  // resize both images by this factor first (INTER_AREA when shrinking);
                        // the disparity is then in the resized image's pixels
 
-  // ---- calibrated geometry (geom/) ----
+  // ---- calibrated geometry (geometry/) ----
   // Output paths below are used as given for one pair; for several pairs each frame's outputs
   // get the left image's stem as a prefix of the file name (dir/depth.pfm ->
   // dir/<stem>_depth.pfm).
-  std::string calib;               // --calib: calibration file(s) (geom/calib.h)
+  std::string calib;               // --calib: calibration file(s) (geometry/calib.h)
   double rectify_alpha = 0;        // stereoRectify's alpha (fisheye: balance)
   std::string save_rectified;      // folder for the rectified pair and rectified.json
   bool raw_frame = false;          // also write the depth mapped back onto the raw left image

@@ -1,4 +1,4 @@
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 
 #include <cstring>
 #include <stdexcept>

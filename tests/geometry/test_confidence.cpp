@@ -5,7 +5,7 @@
 #include <cmath>
 #include <random>
 
-#include "geom/confidence.h"
+#include "geometry/confidence.h"
 
 using namespace defom::geom;
 

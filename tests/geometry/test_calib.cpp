@@ -8,7 +8,7 @@
 #include <regex>
 #include <string>
 
-#include "geom/calib.h"
+#include "geometry/calib.h"
 #include "test_util.h"
 
 using namespace defom::geom;

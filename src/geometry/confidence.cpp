@@ -1,4 +1,4 @@
-#include "geom/confidence.h"
+#include "geometry/confidence.h"
 
 #include <algorithm>
 #include <cmath>

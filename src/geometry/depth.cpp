@@ -1,4 +1,4 @@
-#include "geom/depth.h"
+#include "geometry/depth.h"
 
 #include <algorithm>
 #include <cmath>

@@ -5,7 +5,7 @@
 #include <string>
 #include <vector>
 
-#include "geom/calib.h"
+#include "geometry/calib.h"
 
 namespace defom::geom {
 

@@ -1,4 +1,4 @@
-#include "eval/infer.h"
+#include "infer/infer.h"
 
 #include <algorithm>
 #include <chrono>
@@ -13,10 +13,10 @@
 #include <stdexcept>
 
 #include "eval/visualize.h"
-#include "geom/calib.h"
-#include "geom/confidence.h"
-#include "geom/depth.h"
-#include "geom/rectify.h"
+#include "geometry/calib.h"
+#include "geometry/confidence.h"
+#include "geometry/depth.h"
+#include "geometry/rectify.h"
 #include "io/formats.h"
 #include "util/atomic_file.h"
 

@@ -10,9 +10,9 @@
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
-#include "eval/infer.h"
-#include "geom/calib.h"
-#include "geom/depth.h"
+#include "infer/infer.h"
+#include "geometry/calib.h"
+#include "geometry/depth.h"
 #include "io/formats.h"
 #include "test_util.h"
 

@@ -1,4 +1,4 @@
-#include "geom/rectify.h"
+#include "geometry/rectify.h"
 
 #include <cmath>
 #include <limits>
