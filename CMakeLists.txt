@@ -54,7 +54,7 @@ defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp geometry/*
 target_include_directories(defomlib_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(defomlib_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json Threads::Threads CLI11::CLI11)
 
-defom_library(defomlib_io io/checkpoint*.cpp io/tensor*.cpp)
+defom_library(defomlib_io io/checkpoint*.cpp io/pickle*.cpp io/unpickler*.cpp io/torch_zip*.cpp)
 target_include_directories(defomlib_io SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
 target_link_libraries(defomlib_io PUBLIC defomlib_base ${TORCH_LIBRARIES})
 

@@ -26,7 +26,7 @@ target_include_directories(defomfuzz_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(defomfuzz_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json
                                             Threads::Threads CLI11::CLI11)
 
-defom_fuzz_library(defomfuzz_io io/checkpoint*.cpp)
+defom_fuzz_library(defomfuzz_io io/checkpoint*.cpp io/pickle*.cpp io/unpickler*.cpp io/torch_zip*.cpp)
 target_include_directories(defomfuzz_io SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
 target_link_libraries(defomfuzz_io PUBLIC defomfuzz_base ${TORCH_LIBRARIES})
 

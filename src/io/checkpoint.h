@@ -3,8 +3,10 @@
 // A `torch.save` file (PyTorch >= 1.6) is a zip archive holding `<archive>/data.pkl` (a
 // pickle, protocol 2 by default), one `<archive>/data/<key>` record per tensor storage and
 // `<archive>/version`. LibTorch's own `torch::pickle_load` cannot read an
-// `collections.OrderedDict` (what `Module.state_dict()` returns), so this file carries a
-// small pickle interpreter of its own.
+// `collections.OrderedDict` (what `Module.state_dict()` returns), so this module carries a
+// small pickle interpreter of its own. Its parts: PyValue (io/pickle_value.cpp), the allow-listed
+// interpreter (io/unpickler.cpp), the zip container reader and writer (io/torch_zip.cpp), and
+// the state-dict functions below (io/checkpoint.cpp).
 //
 // Loading never executes code: the interpreter knows the handful of globals a state dict or a
 // training checkpoint needs (collections.OrderedDict, torch._utils._rebuild_tensor_v2 /
@@ -77,7 +79,7 @@ class PyValue {
   const PyValue* find(const std::string& key) const;
   const PyValue* find(int64_t key) const;
 
-  struct Node;  // container payload (defined in checkpoint.cpp)
+  struct Node;  // container payload (defined in io/pickle_internal.h)
 
  private:
   friend class PyValueAccess;
