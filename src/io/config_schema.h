@@ -1,0 +1,77 @@
+// Internal to the configuration (io/config.cpp, io/config_schema.cpp, io/config_validate.cpp):
+// the one table of keys that parsing, printing, equality and suggestions walk, and what the
+// YAML loader and the validator share. Torch- and YAML-free.
+#pragma once
+
+#include <map>
+#include <string>
+#include <variant>
+#include <vector>
+
+#include "io/config.h"
+
+namespace defom::config_detail {
+
+using StringMap = std::map<std::string, std::string>;
+using CustomMap = std::map<std::string, CustomDatasetConfig>;
+using Accessor =
+    std::variant<std::string& (*)(Config&), int& (*)(Config&), double& (*)(Config&),
+                 bool& (*)(Config&), std::vector<int>& (*)(Config&),
+                 std::vector<double>& (*)(Config&), std::vector<std::string>& (*)(Config&),
+                 StringMap& (*)(Config&), CustomMap& (*)(Config&)>;
+
+struct Field {
+  const char* section;
+  const char* name;
+  Accessor get;
+  std::string key() const { return std::string(section) + "." + name; }
+};
+
+// Every key of every section, in to_yaml order (io/config_schema.cpp).
+const std::vector<Field>& fields();
+
+// The keys of one data.custom.<name> entry, in printing order.
+using CustomMember = std::variant<std::string CustomDatasetConfig::*, bool CustomDatasetConfig::*,
+                                  double CustomDatasetConfig::*>;
+struct CustomField {
+  const char* name;
+  CustomMember member;
+};
+
+const std::vector<CustomField>& custom_fields();
+const CustomField* find_custom_field(const std::string& name);
+std::vector<std::string> custom_field_names();
+// Custom dataset names become part of keys (data.custom.<name>.<key>) and of dataset names
+// (custom:<name>): letters, digits, '_' and '-' only.
+bool valid_custom_name(const std::string& name);
+const std::vector<std::string>& section_names();
+const Field* find_field(const std::string& section, const std::string& name);
+
+// " (did you mean '<nearest candidate>'?)", or "" when nothing is near.
+std::string did_you_mean(const std::string& word, const std::vector<std::string>& candidates);
+// Candidate full keys for an unknown key: every field, as section.name.
+std::vector<std::string> key_candidates();
+// What an unknown-key error appends: the key that replaced it, or a suggestion.
+std::string unknown_key_hint(const std::string& key);
+
+[[noreturn]] inline void fail(const std::string& message) { throw ConfigError(message); }
+
+// Strict number parsing (io/config.cpp); the printer checks its output reads back with it.
+bool parse_double_text(const std::string& s, double& out);
+
+// Values as YAML text (io/config_schema.cpp).
+std::string format_string(const std::string& s);
+std::string format_custom_value(const CustomDatasetConfig& entry, const CustomField& f);
+std::string format_value(const Config& cfg, const Field& field);
+
+// Validation (io/config_validate.cpp): every problem of cfg, and the ConfigError listing them
+// with each key's value and, when known, where it was set.
+struct Problem {
+  std::string key;
+  std::string message;
+};
+std::vector<Problem> check(const Config& cfg);
+[[noreturn]] void throw_problems(const Config& cfg, const std::vector<Problem>& problems,
+                                 const std::map<std::string, std::string>* provenance);
+
+}  // namespace defom::config_detail

@@ -1,0 +1,326 @@
+// Range and consistency checks of a configuration: every problem at once, each naming its key,
+// its value and where it was set.
+#include <algorithm>
+#include <cmath>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "io/config.h"
+#include "io/config_schema.h"
+
+namespace defom {
+namespace config_detail {
+
+namespace {
+
+class Checker {
+ public:
+  void add(const std::string& key, const std::string& message) {
+    problems_.push_back({key, message});
+  }
+  template <class T>
+  void one_of(const std::string& key, const T& value, const std::vector<T>& allowed,
+              const std::string& what) {
+    if (std::find(allowed.begin(), allowed.end(), value) == allowed.end()) add(key, what);
+  }
+  void range(const std::string& key, long long v, long long lo, long long hi,
+             const std::string& extra = "") {
+    if (v < lo || v > hi)
+      add(key, "must be between " + std::to_string(lo) + " and " + std::to_string(hi) + extra);
+  }
+  void at_least(const std::string& key, long long v, long long lo, const std::string& extra = "") {
+    if (v < lo) add(key, "must be >= " + std::to_string(lo) + extra);
+  }
+  void positive(const std::string& key, double v) {
+    if (!(v > 0)) add(key, "must be > 0");
+  }
+  void two_values(const std::string& key, const std::vector<double>& v, const char* what) {
+    if (v.size() != 2)
+      add(key, std::string("must be two values ") + what + ", got " + std::to_string(v.size()));
+    else if (v[0] > v[1])
+      add(key, "the first value (min) must not exceed the second (max)");
+  }
+  const std::vector<Problem>& problems() const { return problems_; }
+
+ private:
+  std::vector<Problem> problems_;
+};
+
+std::string join(const std::vector<std::string>& v, const std::string& sep) {
+  std::string out;
+  for (size_t i = 0; i < v.size(); ++i) out += (i ? sep : "") + v[i];
+  return out;
+}
+
+// A dataset name of train.train_datasets / eval.datasets / train.val_dataset: a known name, or
+// custom:<name> of a data.custom entry.
+void check_dataset_name(Checker& c, const std::string& key, const std::string& ds,
+                        const std::vector<std::string>& known, const DataConfig& d) {
+  if (is_custom_dataset(ds)) {
+    const std::string name = custom_dataset_key(ds);
+    if (d.custom.count(name)) return;
+    std::vector<std::string> declared;
+    for (const auto& kv : d.custom) declared.push_back(kv.first);
+    c.add(key, "custom dataset '" + ds + "' is not declared: add data.custom." +
+                   (name.empty() ? std::string("<name>") : name) + " (list or globs)" +
+                   (declared.empty()
+                        ? std::string(" (none are declared)")
+                        : did_you_mean(name, declared) + "; declared: " + join(declared, ", ")));
+    return;
+  }
+  if (std::find(known.begin(), known.end(), ds) == known.end())
+    c.add(key, "unknown dataset '" + ds + "'" + did_you_mean(ds, known) +
+                   "; known: " + join(known, ", ") + ", or custom:<name> of data.custom");
+}
+
+void check_custom(Checker& c, const std::string& name, const CustomDatasetConfig& cd) {
+  const std::string k = "data.custom." + name + ".";
+  if (!valid_custom_name(name))
+    c.add("data.custom", "dataset name '" + name + "': use letters, digits, '_' and '-' only");
+  const bool globs = !cd.left.empty() || !cd.right.empty() || !cd.gt.empty() || !cd.mask.empty();
+  if (cd.list.empty() && !globs)
+    c.add(k + "list", "declares no samples: give a list file (list) or left and right globs");
+  if (!cd.list.empty() && globs)
+    c.add(k + "list", "give either a list file or globs (left, right, gt, mask), not both");
+  if (globs && cd.left.empty()) c.add(k + "left", "the globs need left (and right)");
+  if (globs && cd.right.empty()) c.add(k + "right", "the globs need right (and left)");
+  if (!cd.mask.empty() && cd.list.empty() && cd.gt.empty())
+    c.add(k + "mask", "a mask glob needs a gt glob");
+  c.one_of<std::string>(k + "disparity", cd.disparity,
+                        {"pfm", "png16", "png8", "npy", "exr", "depth"},
+                        "must be one of pfm, png16, png8, npy, exr, depth");
+  c.one_of<std::string>(k + "mask_use", cd.mask_use, {"valid", "noc"},
+                        "must be valid (mask 0 = no ground truth) or noc (an evaluation region)");
+  for (const auto& [key, v] : {std::pair<const char*, double>{"depth_scale", cd.depth_scale},
+                               {"fx", cd.fx},
+                               {"baseline", cd.baseline},
+                               {"bad_threshold", cd.bad_threshold},
+                               {"max_disparity", cd.max_disparity}}) {
+    if (!std::isfinite(v)) c.add(k + key, "must be a finite number (not nan or inf)");
+  }
+  if (cd.disparity == "depth") {
+    c.positive(k + "depth_scale", cd.depth_scale);
+    if (!(cd.fx > 0)) c.add(k + "fx", "must be > 0 (focal length in pixels) for disparity: depth");
+    if (!(cd.baseline > 0)) c.add(k + "baseline", "must be > 0 (metres) for disparity: depth");
+  }
+  if (!(cd.bad_threshold >= 0)) c.add(k + "bad_threshold", "must be >= 0 (0 = the default)");
+  if (!(cd.max_disparity >= 0)) c.add(k + "max_disparity", "must be >= 0 (0 = the default)");
+}
+
+}  // namespace
+
+std::vector<Problem> check(const Config& cfg) {
+  Checker c;
+  const ModelConfig& m = cfg.model;
+  const TrainConfig& t = cfg.train;
+  const EvalConfig& e = cfg.eval;
+  const DataConfig& d = cfg.data;
+
+  // Non-finite numbers anywhere.
+  for (const Field& f : fields()) {
+    std::visit(
+        [&](auto get) {
+          const auto& v = get(const_cast<Config&>(cfg));
+          using T = std::decay_t<decltype(v)>;
+          if constexpr (std::is_same_v<T, double>) {
+            if (!std::isfinite(v)) c.add(f.key(), "must be a finite number (not nan or inf)");
+          } else if constexpr (std::is_same_v<T, std::vector<double>>) {
+            for (double x : v)
+              if (!std::isfinite(x)) {
+                c.add(f.key(), "every value must be a finite number (not nan or inf)");
+                break;
+              }
+          }
+        },
+        f.get);
+  }
+
+  // model
+  c.one_of<std::string>("model.dinov2_encoder", m.dinov2_encoder, {"vits", "vitb", "vitl", "vitg"},
+                        "must be one of vits, vitb, vitl, vitg");
+  c.one_of<std::string>("model.context_norm", m.context_norm,
+                        {"batch", "group", "instance", "none"},
+                        "must be one of batch, group, instance, none");
+  c.range("model.corr_levels", m.corr_levels, 1, 4);
+  c.at_least("model.corr_radius", m.corr_radius, 1);
+  c.at_least("model.scale_corr_radius", m.scale_corr_radius, 0);
+  if (m.scale_list.empty()) c.add("model.scale_list", "must not be empty");
+  for (double s : m.scale_list)
+    if (!(s > 0)) {
+      c.add("model.scale_list", "every scale must be > 0");
+      break;
+    }
+  c.range("model.n_downsample", m.n_downsample, 2, 3,
+          " (the reference supports 2 (1/4 resolution) and 3 (1/8))");
+  c.range("model.n_gru_layers", m.n_gru_layers, 1, 3);
+  if (m.hidden_dims.size() != 3)
+    c.add("model.hidden_dims", "must have exactly 3 values (1/4, 1/8, 1/16 GRU widths), got " +
+                                   std::to_string(m.hidden_dims.size()));
+  for (int h : m.hidden_dims)
+    if (h <= 0) {
+      c.add("model.hidden_dims", "every width must be > 0");
+      break;
+    }
+  c.positive("model.idepth_scale", m.idepth_scale);
+  if (!(m.drop_path_rate >= 0 && m.drop_path_rate < 1))
+    c.add("model.drop_path_rate", "must be in [0, 1)");
+  c.one_of<std::string>("model.precision", m.precision, {"fp32", "bf16"}, "must be fp32 or bf16");
+  if (!m.scale_update && (t.scale_iters > 0 || e.scale_iters > 0))
+    c.add("model.scale_update",
+          "is false but train.scale_iters = " + std::to_string(t.scale_iters) +
+              " and eval.scale_iters = " + std::to_string(e.scale_iters) +
+              ": without the scale update block there are no scale iterations; set "
+              "train.scale_iters and eval.scale_iters to 0 (or model.scale_update to true)");
+
+  // train
+  if (t.name.empty()) c.add("train.name", "must not be empty (it names the checkpoint files)");
+  c.at_least("train.batch_size", t.batch_size, 1);
+  c.positive("train.lr", t.lr);
+  if (!(t.wdecay >= 0)) c.add("train.wdecay", "must be >= 0");
+  c.at_least("train.num_steps", t.num_steps, 1);
+  if (t.image_size.size() != 2)
+    c.add("train.image_size",
+          "must be two values [height, width], got " + std::to_string(t.image_size.size()));
+  else if (t.image_size[0] <= 0 || t.image_size[1] <= 0 || t.image_size[0] % 32 != 0 ||
+           t.image_size[1] % 32 != 0)
+    c.add("train.image_size",
+          "both values must be positive multiples of 32 (the coarsest GRU level is 1/16 of the "
+          "input at n_downsample 2 and 1/32 at 3; the reference pads to 32 too)");
+  c.at_least("train.train_iters", t.train_iters, 1);
+  if (t.scale_iters < 0 || t.scale_iters > t.train_iters)
+    c.add("train.scale_iters",
+          "must be between 0 and train.train_iters (" + std::to_string(t.train_iters) + ")");
+  if (t.train_datasets.empty()) c.add("train.train_datasets", "must name at least one dataset");
+  for (const std::string& ds : t.train_datasets)
+    check_dataset_name(c, "train.train_datasets", ds, known_train_datasets(), d);
+  if (t.train_folds.size() != 1 && t.train_folds.size() != t.train_datasets.size())
+    c.add("train.train_folds", "must have one entry per dataset in train.train_datasets (" +
+                                   std::to_string(t.train_datasets.size()) +
+                                   ") or a single entry for all, got " +
+                                   std::to_string(t.train_folds.size()));
+  for (int f : t.train_folds)
+    if (f < 1) {
+      c.add("train.train_folds", "every fold (repeat count) must be >= 1");
+      break;
+    }
+  c.two_values("train.spatial_scale", t.spatial_scale, "[min, max] (log2 scale range)");
+  c.two_values("train.saturation_range", t.saturation_range, "[min, max]");
+  if (t.saturation_range.size() == 2 && t.saturation_range[0] < 0)
+    c.add("train.saturation_range", "must not be negative");
+  if (!t.img_gamma.empty()) {
+    c.two_values("train.img_gamma", t.img_gamma, "[min, max] (or [] for off)");
+    for (double g : t.img_gamma)
+      if (!(g > 0)) {
+        c.add("train.img_gamma", "every gamma must be > 0");
+        break;
+      }
+  }
+  c.one_of<std::string>("train.do_flip", t.do_flip, {"", "h", "v"}, "must be \"\" (off), h or v");
+  c.positive("train.clip_grad_norm", t.clip_grad_norm);
+  c.one_of<std::string>("train.bn_mode", t.bn_mode, {"train", "frozen", "until_validation"},
+                        "must be train, frozen or until_validation");
+  c.at_least("train.num_workers", t.num_workers, 0);
+  {
+    const std::string& dev = t.device;
+    bool ok = dev == "cpu" || dev == "cuda";
+    if (!ok && dev.rfind("cuda:", 0) == 0 && dev.size() > 5) {
+      ok = std::all_of(dev.begin() + 5, dev.end(),
+                       [](char ch) { return std::isdigit(static_cast<unsigned char>(ch)); });
+    }
+    if (!ok) c.add("train.device", "must be cpu, cuda or cuda:<index>");
+  }
+  if (t.checkpoint_dir.empty()) c.add("train.checkpoint_dir", "must not be empty");
+  if (t.log_dir.empty()) c.add("train.log_dir", "must not be empty");
+  c.at_least("train.val_freq", t.val_freq, 1);
+  c.at_least("train.save_latest_ckpt_freq", t.save_latest_ckpt_freq, 1);
+  c.at_least("train.save_ckpt_freq", t.save_ckpt_freq, 1);
+  c.at_least("train.log_freq", t.log_freq, 1);
+  c.at_least("train.dist_timeout_s", t.dist_timeout_s, 1);
+
+  // eval
+  c.at_least("eval.valid_iters", e.valid_iters, 1);
+  if (e.scale_iters < 0 || e.scale_iters > e.valid_iters)
+    c.add("eval.scale_iters",
+          "must be between 0 and eval.valid_iters (" + std::to_string(e.valid_iters) + ")");
+  for (const std::string& ds : e.datasets)
+    check_dataset_name(c, "eval.datasets", ds, known_eval_datasets(), d);
+  if (!t.val_dataset.empty())
+    check_dataset_name(c, "train.val_dataset", t.val_dataset, known_eval_datasets(), d);
+  c.one_of<std::string>("eval.middlebury_res", e.middlebury_res, {"F", "H", "Q"},
+                        "must be F, H or Q (full, half, quarter resolution)");
+
+  // data
+  if (d.datasets_root.empty()) c.add("data.datasets_root", "must not be empty");
+  for (const auto& kv : d.roots)
+    if (kv.first.empty()) c.add("data.roots", "has an entry with an empty dataset name");
+  for (const auto& [name, cd] : d.custom) check_custom(c, name, cd);
+
+  return c.problems();
+}
+
+namespace {
+
+std::string value_of_key(const Config& cfg, const std::string& key) {
+  for (const Field& f : fields())
+    if (f.key() == key) return format_value(cfg, f);
+  const std::string prefix = "data.custom.";
+  if (key.rfind(prefix, 0) == 0) {  // data.custom.<name>.<key>
+    const std::string rest = key.substr(prefix.size());
+    const size_t dot = rest.find('.');
+    const auto it = cfg.data.custom.find(rest.substr(0, dot));
+    if (it != cfg.data.custom.end() && dot != std::string::npos) {
+      if (const CustomField* f = find_custom_field(rest.substr(dot + 1)))
+        return format_custom_value(it->second, *f);
+    }
+  }
+  return "";
+}
+
+}  // namespace
+
+[[noreturn]] void throw_problems(const Config& cfg, const std::vector<Problem>& problems,
+                                 const std::map<std::string, std::string>* provenance) {
+  std::vector<std::string> lines;
+  for (const Problem& p : problems) {
+    std::string line = p.key + " = " + value_of_key(cfg, p.key);
+    if (provenance) {
+      auto it = provenance->find(p.key);
+      if (it != provenance->end()) line += " (set at " + it->second + ")";
+    }
+    lines.push_back(line + ": " + p.message);
+  }
+  if (lines.size() == 1) fail("invalid configuration: " + lines[0]);
+  fail("invalid configuration (" + std::to_string(lines.size()) + " problems):\n  " +
+       join(lines, "\n  "));
+}
+
+}  // namespace config_detail
+
+using namespace config_detail;
+
+const std::vector<std::string>& known_train_datasets() {
+  static const std::vector<std::string> names = {
+      "sceneflow",       "kitti12",         "kitti15",
+      "eth3d",           "sintel_stereo",   "falling_things",
+      "tartan_air",      "carla_highres",   "irs",
+      "crestereo",       "instereo2k",      "booster",
+      "3dkenburns",      "vkitti2",         "middlebury_F",
+      "middlebury_H",    "middlebury_Q",    "middlebury_2005",
+      "middlebury_2006", "middlebury_2014", "middlebury_2021"};
+  return names;
+}
+
+const std::vector<std::string>& known_eval_datasets() {
+  static const std::vector<std::string> names = {"things",       "kitti12",     "kitti15",
+                                                 "eth3d",        "middlebury",  "middlebury_F",
+                                                 "middlebury_H", "middlebury_Q"};
+  return names;
+}
+
+void validate(const Config& cfg) {
+  const std::vector<Problem> problems = check(cfg);
+  if (!problems.empty()) throw_problems(cfg, problems, nullptr);
+}
+
+}  // namespace defom
