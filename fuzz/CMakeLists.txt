@@ -14,25 +14,20 @@ set(DEFOM_FUZZ_SANITIZERS "address,undefined" CACHE STRING "sanitizers for the f
 set(DEFOM_FUZZ_FLAGS -fsanitize=${DEFOM_FUZZ_SANITIZERS} -fno-sanitize-recover=all
                      -fno-omit-frame-pointer -g)
 
-# Our sources, instrumented: the main build's defom_library with the fuzzing flags added. One
-# static library per layer, like the main build.
-function(defom_fuzz_library name)
-  defom_library(${name} ${ARGN})
-  target_compile_options(${name} PRIVATE -fsanitize=fuzzer-no-link ${DEFOM_FUZZ_FLAGS})
+# Our sources, instrumented: this build directory only fuzzes, so the main build's libraries
+# themselves (their one definition in ../CMakeLists.txt) get the fuzzing flags.
+function(defom_fuzz_instrument)
+  foreach(target ${ARGN})
+    target_compile_options(${target} PRIVATE -fsanitize=fuzzer-no-link ${DEFOM_FUZZ_FLAGS})
+  endforeach()
 endfunction()
+defom_fuzz_instrument(defomlib_base defomlib_io)
 
-defom_fuzz_library(defomfuzz_base util/*.cpp io/config*.cpp io/formats*.cpp)
-target_include_directories(defomfuzz_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(defomfuzz_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json
-                                            Threads::Threads CLI11::CLI11)
-
-defom_fuzz_library(defomfuzz_io io/checkpoint*.cpp io/pickle*.cpp io/unpickler*.cpp io/torch_zip*.cpp)
-target_include_directories(defomfuzz_io SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
-target_link_libraries(defomfuzz_io PUBLIC defomfuzz_base ${TORCH_LIBRARIES})
-
-# The ground-truth decoders only (datasets_decode + its helpers); torch-free.
-defom_fuzz_library(defomfuzz_data data/datasets_decode.cpp data/datasets_util.cpp)
-target_link_libraries(defomfuzz_data PUBLIC defomfuzz_base)
+# The ground-truth decoders only (datasets_decode + its helpers): torch-free, unlike the rest of
+# defomlib_data.
+defom_library(defomfuzz_data data/datasets_decode.cpp data/datasets_util.cpp)
+target_link_libraries(defomfuzz_data PUBLIC defomlib_base)
+defom_fuzz_instrument(defomfuzz_data)
 
 # defom_fuzzer(NAME LIB): fuzz/NAME.cpp -> build-fuzz/fuzz/NAME.
 function(defom_fuzzer name lib)
@@ -45,10 +40,10 @@ function(defom_fuzzer name lib)
   set(DEFOM_FUZZERS ${DEFOM_FUZZERS} PARENT_SCOPE)
 endfunction()
 
-defom_fuzzer(fuzz_pfm defomfuzz_base)
-defom_fuzzer(fuzz_png_disparity defomfuzz_base)
-defom_fuzzer(fuzz_config defomfuzz_base)
+defom_fuzzer(fuzz_pfm defomlib_base)
+defom_fuzzer(fuzz_png_disparity defomlib_base)
+defom_fuzzer(fuzz_config defomlib_base)
 defom_fuzzer(fuzz_dataset_decode defomfuzz_data)
-defom_fuzzer(fuzz_checkpoint_zip defomfuzz_io)
-defom_fuzzer(fuzz_checkpoint_pickle defomfuzz_io)
+defom_fuzzer(fuzz_checkpoint_zip defomlib_io)
+defom_fuzzer(fuzz_checkpoint_pickle defomlib_io)
 add_custom_target(fuzzers DEPENDS ${DEFOM_FUZZERS})

@@ -9,21 +9,13 @@
 #include <utility>
 
 #include "io/config.h"
+#include "util/splitmix64.h"
 
 namespace defom::data {
 
 // ---- randomness ------------------------------------------------------------------------------
 
-namespace {
-
-std::uint64_t splitmix64(std::uint64_t z) {
-  z += 0x9e3779b97f4a7c15ULL;
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-  return z ^ (z >> 31);
-}
-
-}  // namespace
+using util::splitmix64;
 
 std::uint64_t sample_seed(std::uint64_t seed, std::int64_t epoch, std::uint64_t index,
                           std::uint64_t attempt) {

@@ -22,6 +22,7 @@
 
 #include "io/formats.h"
 #include "util/atomic_file.h"
+#include "util/splitmix64.h"
 
 namespace defom::data {
 
@@ -33,12 +34,7 @@ constexpr double kPi = 3.14159265358979323846;
 
 // ---- random numbers ----------------------------------------------------------------------------
 
-std::uint64_t splitmix64(std::uint64_t x) {
-  x += 0x9E3779B97F4A7C15ULL;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
-  return x ^ (x >> 31);
-}
+using util::splitmix64;
 
 // The seed of one random stream of one scene: (seed, part, index, stream) hashed.
 std::uint64_t scene_seed(std::uint64_t seed, SynthPart part, int index, int stream) {

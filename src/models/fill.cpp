@@ -3,6 +3,8 @@
 #include <cmath>
 #include <vector>
 
+#include "util/splitmix64.h"
+
 namespace defom::models {
 
 uint64_t fnv1a64(const std::string& key) {
@@ -17,11 +19,7 @@ uint64_t fnv1a64(const std::string& key) {
 namespace {
 
 double unit_uniform(uint64_t x) {
-  uint64_t z = x + 0x9E3779B97F4A7C15ULL;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
-  z = z ^ (z >> 31);
-  return static_cast<double>(z >> 11) * 0x1.0p-53;
+  return static_cast<double>(util::splitmix64(x) >> 11) * 0x1.0p-53;
 }
 
 bool ends_with(const std::string& s, const std::string& suffix) {
