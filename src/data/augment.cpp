@@ -266,6 +266,28 @@ void check_crop_fits(const Work& w, const AugmentParams& p, const std::string& f
                        " after scaling");
 }
 
+// Step 2 of both augmentors: the eraser on the right view.
+void erase(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace* trace) {
+  if (p.eraser) {
+    const int n = eraser_transform(w.r, rng);
+    if (trace) trace->erased_rects = n;
+  }
+}
+
+// Step 5's cut of both augmentors: the left view and its disparity (and, sparse, its validity)
+// at (x0, y0), the right view at row y_right (the dense augmentor's y-jitter).
+void crop_work(Work& w, int x0, int y0, int y_right, int cw, int ch, bool sparse,
+               AugmentTrace* trace) {
+  if (trace) {
+    trace->crop_x = x0, trace->crop_y = y0, trace->crop_y_right = y_right;
+    trace->scaled_size = cv::Size(w.l.cols, w.l.rows);
+  }
+  w.l = crop(w.l, x0, y0, cw, ch);
+  w.r = crop(w.r, x0, y_right, cw, ch);
+  w.disp = crop(w.disp, x0, y0, cw, ch);
+  if (sparse) w.valid = crop(w.valid, x0, y0, cw, ch);
+}
+
 // Step 6 and the conversion back to float. w.disp is an owned crop here.
 StereoSample finish(Work& w, bool sparse, const StereoSample& in) {
   StereoSample out;
@@ -317,10 +339,7 @@ StereoSample run_dense(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace* 
     }
   }
   // 2. eraser
-  if (p.eraser) {
-    const int n = eraser_transform(w.r, rng);
-    if (trace) trace->erased_rects = n;
-  }
+  erase(w, p, rng, trace);
 
   // 3. scale
   const int ht = w.l.rows, wd = w.l.cols;
@@ -364,13 +383,7 @@ StereoSample run_dense(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace* 
     y1 = y0;
   }
   y0 = std::min(y0, H - ch);
-  if (trace) {
-    trace->crop_x = x0, trace->crop_y = y0, trace->crop_y_right = y1;
-    trace->scaled_size = cv::Size(W, H);
-  }
-  w.l = crop(w.l, x0, y0, cw, ch);
-  w.r = crop(w.r, x0, y1, cw, ch);
-  w.disp = crop(w.disp, x0, y0, cw, ch);
+  crop_work(w, x0, y0, y1, cw, ch, /*sparse=*/false, trace);
 
   // 6. valid = |disp| < 512
   return finish(w, /*sparse=*/false, in);
@@ -387,10 +400,7 @@ StereoSample run_sparse(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace*
     apply_color_jitter({&w.l, &w.r}, d);
   }
   // 2. eraser
-  if (p.eraser) {
-    const int n = eraser_transform(w.r, rng);
-    if (trace) trace->erased_rects = n;
-  }
+  erase(w, p, rng, trace);
 
   // 3. scale
   const int ht = w.l.rows, wd = w.l.cols;
@@ -426,14 +436,7 @@ StereoSample run_sparse(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace*
   const int H = w.l.rows, W = w.l.cols;
   const int y0 = static_cast<int>(randint(rng, 0, H - ch));
   const int x0 = static_cast<int>(randint(rng, 0, W - cw));
-  if (trace) {
-    trace->crop_x = x0, trace->crop_y = y0, trace->crop_y_right = y0;
-    trace->scaled_size = cv::Size(W, H);
-  }
-  w.l = crop(w.l, x0, y0, cw, ch);
-  w.r = crop(w.r, x0, y0, cw, ch);
-  w.disp = crop(w.disp, x0, y0, cw, ch);
-  w.valid = crop(w.valid, x0, y0, cw, ch);
+  crop_work(w, x0, y0, y0, cw, ch, /*sparse=*/true, trace);
 
   // 6. valid from the scattering
   return finish(w, /*sparse=*/true, in);
