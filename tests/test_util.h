@@ -1,7 +1,8 @@
-// Small torch-free helpers shared by the tests: a unique scratch directory, whole-file reads,
-// CRC-32.
+// Small torch-free helpers shared by the tests: a unique scratch directory, whole-file reads and
+// writes, a substring assertion, CRC-32.
 #pragma once
 
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -36,12 +37,32 @@ class TempDir {
 
   // Path of `name` inside the directory (not created).
   std::string file(const std::string& name) const { return (path_ / name).string(); }
+  // Writes `text` to file(name), creating subdirectories, and returns its path.
+  std::string write(const std::string& name, const std::string& text) const {
+    const std::filesystem::path p = path_ / name;
+    std::filesystem::create_directories(p.parent_path());
+    std::ofstream(p, std::ios::binary) << text;
+    return p.string();
+  }
   const std::filesystem::path& path() const { return path_; }
   std::string str() const { return path_.string(); }
 
  private:
   std::filesystem::path path_;
 };
+
+// Whether `haystack` contains `needle`, as a gtest assertion that prints both when not.
+inline ::testing::AssertionResult Contains(const std::string& haystack, const std::string& needle) {
+  if (haystack.find(needle) != std::string::npos) return ::testing::AssertionSuccess();
+  return ::testing::AssertionFailure()
+         << "'" << haystack << "' does not contain '" << needle << "'";
+}
+
+// Writes `bytes` to `path` (binary, truncating).
+inline void spit(const std::string& path, const std::string& bytes) {
+  std::ofstream out(path, std::ios::binary | std::ios::trunc);
+  out << bytes;
+}
 
 // The whole content of the file at `path` (binary); empty when it cannot be read.
 inline std::string slurp(const std::string& path) {

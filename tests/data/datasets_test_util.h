@@ -3,7 +3,6 @@
 #pragma once
 
 #include <gtest/gtest.h>
-#include <stdlib.h>
 
 #include <cmath>
 #include <cstdint>
@@ -17,6 +16,7 @@
 
 #include "data/datasets.h"
 #include "io/formats.h"
+#include "test_util.h"
 
 namespace defom::data::testing {
 
@@ -25,22 +25,11 @@ namespace fs = std::filesystem;
 constexpr int kW = 24;
 constexpr int kH = 16;
 
-// A unique temporary folder, removed with its contents at the end of the test.
+// A unique temporary folder (the suite's TempDir), removed with its contents at the end of the
+// test, with helpers that write dataset files into it.
 class TempTree {
  public:
-  TempTree() {
-    std::string tmpl = (fs::temp_directory_path() / "defom_data_XXXXXX").string();
-    std::vector<char> buf(tmpl.begin(), tmpl.end());
-    buf.push_back('\0');
-    if (mkdtemp(buf.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
-    root_ = buf.data();
-  }
-  ~TempTree() {
-    std::error_code ec;
-    fs::remove_all(root_, ec);
-  }
-  TempTree(const TempTree&) = delete;
-  TempTree& operator=(const TempTree&) = delete;
+  TempTree() : root_(dir_.str()) {}
 
   const std::string& root() const { return root_; }
   std::string path(const std::string& rel) const { return root_ + "/" + rel; }
@@ -125,6 +114,7 @@ class TempTree {
   }
 
  private:
+  defom::testing::TempDir dir_{"data"};
   std::string root_;
 };
 
@@ -150,5 +140,11 @@ void expect_dataset_error(Fn fn, const std::vector<std::string>& parts) {
 }
 
 inline float at(const cv::Mat& m, int y, int x) { return m.at<float>(y, x); }
+
+// The sample decoded its disparity, equal to `expected`.
+inline void expect_disp(const StereoSample& s, const cv::Mat& expected) {
+  ASSERT_FALSE(s.disp.empty()) << s.files.left;
+  EXPECT_LE(cv::norm(s.disp, expected, cv::NORM_INF), 1e-6) << s.files.disp;
+}
 
 }  // namespace defom::data::testing

@@ -11,6 +11,7 @@
 #include "data/datasets_test_util.h"
 #include "eval/evaluate.h"
 #include "eval/metrics.h"
+#include "infer/predictor_test_util.h"
 
 namespace {
 
@@ -33,13 +34,7 @@ class EvalOnError : public ::testing::Test {
     data_.datasets_root = tree_.root();
     dataset_ = defom::data::make_eval_dataset("kitti15", data_);
     tree_.remove("KITTI15/training/image_3/000002_10.png");
-    defom::ModelConfig m;
-    m.use_defom_context = m.use_defom_feature = m.depth_init = m.scale_update = false;
-    PredictorOptions po;
-    po.fill_deterministic = true;
-    po.iters = 2;
-    po.scale_iters = 0;
-    predictor_ = std::make_unique<Predictor>(m, po);
+    predictor_ = defom::testing::tiny_baseline_predictor();
   }
 
   TempTree tree_;

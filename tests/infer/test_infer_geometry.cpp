@@ -10,9 +10,10 @@
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
-#include "infer/infer.h"
 #include "geometry/calib.h"
 #include "geometry/depth.h"
+#include "infer/infer.h"
+#include "infer/predictor_test_util.h"
 #include "io/formats.h"
 #include "test_util.h"
 
@@ -25,13 +26,7 @@ namespace {
 class InferGeometry : public ::testing::Test {
  protected:
   void SetUp() override {
-    defom::ModelConfig m;
-    m.use_defom_context = m.use_defom_feature = m.depth_init = m.scale_update = false;
-    PredictorOptions po;
-    po.fill_deterministic = true;
-    po.iters = 2;
-    po.scale_iters = 0;
-    predictor_ = std::make_unique<Predictor>(m, po);
+    predictor_ = defom::testing::tiny_baseline_predictor();
     // Two textured pairs, the right shifted by 4 px.
     for (int i = 0; i < 2; ++i) {
       cv::Mat l(64, 96, CV_8UC3);

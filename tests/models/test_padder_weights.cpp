@@ -9,6 +9,7 @@
 #include "models/fill.h"
 #include "models/padder.h"
 #include "models/weights.h"
+#include "test_util.h"
 
 using namespace defom;
 using namespace defom::models;
@@ -35,10 +36,8 @@ ModelConfig baseline() {
   return c;
 }
 std::string temp_file(const std::string& name) {
-  auto dir =
-      std::filesystem::temp_directory_path() / ("defom_weights_" + std::to_string(::getpid()));
-  std::filesystem::create_directories(dir);
-  return (dir / name).string();
+  static const defom::testing::TempDir dir("weights");
+  return dir.file(name);
 }
 }  // namespace
 

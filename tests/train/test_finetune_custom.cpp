@@ -13,6 +13,7 @@
 #include "eval/eval_cli.h"
 #include "io/formats.h"
 #include "test_util.h"
+#include "train/train_test_util.h"
 #include "train/trainer.h"
 
 using namespace defom;
@@ -34,22 +35,10 @@ data::SynthOptions synth_options(const std::string& out, const std::string& layo
 }
 
 Config finetune_config(const std::string& dir, const std::string& list_root) {
-  Config c;
-  c.model.use_defom_context = c.model.use_defom_feature = c.model.depth_init =
-      c.model.scale_update = false;
-  c.train.name = "custom_ft";
-  c.train.batch_size = 2;
+  Config c = defom::testing::tiny_train_config(dir, "custom_ft");
   c.train.num_steps = 2;
-  c.train.image_size = {64, 96};
-  c.train.train_iters = 3;
-  c.train.scale_iters = 0;
-  c.train.num_workers = 0;
-  c.train.checkpoint_dir = dir + "/checkpoints";
-  c.train.log_dir = dir + "/runs";
-  c.train.log_freq = 1;
   c.train.val_freq = 2;
   c.eval.valid_iters = 3;
-  c.eval.scale_iters = 0;
   c.train.train_datasets = {"custom:synth"};
   c.train.train_folds = {2};
   c.train.val_dataset = "custom:synth_test";

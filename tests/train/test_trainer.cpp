@@ -7,6 +7,7 @@
 
 #include "data/dataset.h"
 #include "models/weights.h"
+#include "train/train_test_util.h"
 #include "train/trainer.h"
 #include "util/run_log.h"
 
@@ -50,22 +51,10 @@ class ShiftDataset : public data::StereoDataset {
 };
 
 Config tiny_config(const std::string& dir, const std::string& name) {
-  Config c;
-  c.model.use_defom_context = c.model.use_defom_feature = c.model.depth_init =
-      c.model.scale_update = false;
-  c.train.name = name;
-  c.train.batch_size = 2;
+  Config c = defom::testing::tiny_train_config(dir, name);
   c.train.num_steps = 4;
-  c.train.image_size = {64, 96};
-  c.train.train_iters = 3;
-  c.train.scale_iters = 0;
-  c.eval.scale_iters = 0;
-  c.train.num_workers = 0;
-  c.train.checkpoint_dir = dir + "/checkpoints";
-  c.train.log_dir = dir + "/runs";
   c.train.save_latest_ckpt_freq = 2;
   c.train.save_ckpt_freq = 2;
-  c.train.log_freq = 1;
   c.train.val_freq = 1000;
   return c;
 }

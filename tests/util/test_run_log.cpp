@@ -23,18 +23,10 @@ using defom::util::read_jsonl;
 using defom::util::RunningMeans;
 using nlohmann::json;
 
+using defom::testing::Contains;
+using defom::testing::spit;
+
 namespace {
-
-::testing::AssertionResult Contains(const std::string& haystack, const std::string& needle) {
-  if (haystack.find(needle) != std::string::npos) return ::testing::AssertionSuccess();
-  return ::testing::AssertionFailure()
-         << "'" << haystack << "' does not contain '" << needle << "'";
-}
-
-void spit(const std::string& path, const std::string& bytes) {
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  out << bytes;
-}
 
 std::vector<std::string> lines_of(const std::string& text) {
   std::vector<std::string> out;

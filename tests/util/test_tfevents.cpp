@@ -18,18 +18,10 @@ using defom::testing::slurp;
 using defom::testing::TempDir;
 using namespace defom::util;
 
+using defom::testing::Contains;
+using defom::testing::spit;
+
 namespace {
-
-::testing::AssertionResult Contains(const std::string& haystack, const std::string& needle) {
-  if (haystack.find(needle) != std::string::npos) return ::testing::AssertionSuccess();
-  return ::testing::AssertionFailure()
-         << "'" << haystack << "' does not contain '" << needle << "'";
-}
-
-void spit(const std::string& path, const std::string& bytes) {
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  out << bytes;
-}
 
 std::string hex_bytes(const std::string& hex) {
   std::string out;
