@@ -1,11 +1,11 @@
 #include "models/extractor.h"
 
-#include "models/sync_batchnorm.h"
-
 #include <ATen/Parallel.h>
 
 #include <cmath>
 #include <stdexcept>
+
+#include "models/sync_batchnorm.h"
 
 namespace defom::models {
 
@@ -152,17 +152,24 @@ static void init_encoder(nn::Module& m) {
   }
 }
 
+// A block's norm1 and norm2, and norm3 when it changes shape (the skip path's norm), chosen once
+// here from norm_fn and registered under the reference's names after the block's convolutions.
+template <class Block>
+void register_norms(Block& block, const std::string& norm_fn, int64_t channels, bool with_norm3) {
+  block.norm1 = make_norm(norm_fn, channels);
+  block.register_module("norm1", block.norm1.ptr());
+  block.norm2 = make_norm(norm_fn, channels);
+  block.register_module("norm2", block.norm2.ptr());
+  if (with_norm3) {
+    block.norm3 = make_norm(norm_fn, channels);
+    block.register_module("norm3", block.norm3.ptr());
+  }
+}
+
 ConvBlockImpl::ConvBlockImpl(int64_t in, int64_t out, const std::string& norm_fn, int64_t stride) {
   conv =
       register_module("conv", nn::Conv2d(nn::Conv2dOptions(in, out, 3).padding(1).stride(stride)));
-  norm1 = make_norm(norm_fn, out);
-  register_module("norm1", norm1.ptr());
-  norm2 = make_norm(norm_fn, out);
-  register_module("norm2", norm2.ptr());
-  if (!(stride == 1 && in == out)) {
-    norm3 = make_norm(norm_fn, out);
-    register_module("norm3", norm3.ptr());
-  }
+  register_norms(*this, norm_fn, out, !(stride == 1 && in == out));
 }
 
 torch::Tensor ConvBlockImpl::forward(const torch::Tensor& x) {
@@ -174,14 +181,10 @@ ResidualBlockImpl::ResidualBlockImpl(int64_t in, int64_t planes, const std::stri
   conv1 = register_module("conv1",
                           nn::Conv2d(nn::Conv2dOptions(in, planes, 3).padding(1).stride(stride)));
   conv2 = register_module("conv2", nn::Conv2d(nn::Conv2dOptions(planes, planes, 3).padding(1)));
-  norm1 = make_norm(norm_fn, planes);
-  register_module("norm1", norm1.ptr());
-  norm2 = make_norm(norm_fn, planes);
-  register_module("norm2", norm2.ptr());
-  if (!(stride == 1 && in == planes)) {
+  const bool reshapes = !(stride == 1 && in == planes);
+  register_norms(*this, norm_fn, planes, reshapes);
+  if (reshapes) {
     // The reference registers norm3 itself and again as downsample.1 (one module, two keys).
-    norm3 = make_norm(norm_fn, planes);
-    register_module("norm3", norm3.ptr());
     downsample = nn::Sequential();
     downsample->push_back(nn::Conv2d(nn::Conv2dOptions(in, planes, 1).stride(stride)));
     downsample->push_back(norm3);
