@@ -36,24 +36,28 @@ set(DEFOM_WARNINGS -Wall -Wextra)
 # `defom` is the one target everything else links: it carries all of them.
 #   defomlib_base   torch-free core: configuration, file formats, utilities, stereo geometry
 #   defomlib_io     checkpoints and tensor files (LibTorch)
-#   defomlib_models / defomlib_data / defomlib_train / defomlib_eval
+#   defomlib_models / defomlib_data / defomlib_eval / defomlib_train
+#   defomlib_tools  the quickstart demo and the benchmark driver (src/tools/)
 function(defom_library name)
   set(srcs)
   foreach(pattern ${ARGN})
     file(GLOB found CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/${pattern})
     list(APPEND srcs ${found})
   endforeach()
-  add_library(${name} STATIC ${srcs} ${CMAKE_SOURCE_DIR}/src/util/empty.cpp)
+  if(NOT srcs)
+    message(FATAL_ERROR "defom_library(${name}): no source matches ${ARGN}")
+  endif()
+  add_library(${name} STATIC ${srcs})
   target_include_directories(${name} PUBLIC ${CMAKE_SOURCE_DIR}/src)
   target_compile_options(${name} PRIVATE ${DEFOM_WARNINGS})
   set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
 endfunction()
 
-defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp geom/*.cpp)
+defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp geometry/*.cpp)
 target_include_directories(defomlib_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(defomlib_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json Threads::Threads CLI11::CLI11)
 
-defom_library(defomlib_io io/checkpoint*.cpp io/tensor*.cpp)
+defom_library(defomlib_io io/checkpoint*.cpp io/pickle*.cpp io/unpickler*.cpp io/torch_zip*.cpp)
 target_include_directories(defomlib_io SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
 target_link_libraries(defomlib_io PUBLIC defomlib_base ${TORCH_LIBRARIES})
 
@@ -63,7 +67,9 @@ target_link_libraries(defomlib_models PUBLIC defomlib_io OpenMP::OpenMP_CXX)
 defom_library(defomlib_data data/*.cpp)
 target_link_libraries(defomlib_data PUBLIC defomlib_models)
 
-defom_library(defomlib_eval eval/*.cpp)
+# src/infer/ (the Predictor and defom_infer's pair handling) shares the library with src/eval/:
+# evaluation runs the Predictor, inference colourises through eval/visualize.
+defom_library(defomlib_eval infer/*.cpp eval/*.cpp)
 target_link_libraries(defomlib_eval PUBLIC defomlib_data)
 
 defom_library(defomlib_train train/*.cpp)
@@ -72,8 +78,12 @@ target_link_libraries(defomlib_train PUBLIC defomlib_eval)
 # declares it only under USE_C10D_GLOO and includes <gloo/...> (Debian's libgloo-dev).
 target_compile_definitions(defomlib_train PRIVATE USE_C10D_GLOO USE_DISTRIBUTED)
 
+defom_library(defomlib_tools tools/*.cpp)
+# tools/bench_train.cpp times train_step.
+target_link_libraries(defomlib_tools PUBLIC defomlib_train)
+
 add_library(defom INTERFACE)
-target_link_libraries(defom INTERFACE defomlib_train)
+target_link_libraries(defom INTERFACE defomlib_train defomlib_tools)
 
 # Thin binaries: they parse flags and call the library.
 foreach(app defom_train defom_eval defom_infer defom_bench defom_synth defom_demo defom_sweep)

@@ -6,10 +6,10 @@
 #include <iostream>
 #include <tuple>
 
-#include "eval/bench.h"
 #include "io/config_cli.h"
 #include "models/runtime.h"
-#include "train/bench_train.h"
+#include "tools/bench.h"
+#include "tools/bench_train.h"
 
 int main(int argc, char** argv) {
   CLI::App app{

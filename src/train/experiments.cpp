@@ -11,8 +11,8 @@
 #include <stdexcept>
 
 #include "eval/eval_cli.h"
-#include "eval/predictor.h"
 #include "eval/sweep.h"
+#include "infer/predictor.h"
 #include "train/trainer.h"
 #include "util/atomic_file.h"
 

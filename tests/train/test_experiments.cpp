@@ -11,7 +11,7 @@
 #include <sstream>
 
 #include "eval/eval_cli.h"
-#include "eval/predictor.h"
+#include "infer/predictor.h"
 #include "io/checkpoint.h"
 #include "synth_util.h"
 #include "test_util.h"
