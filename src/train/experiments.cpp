@@ -312,8 +312,10 @@ std::vector<Variant> list_variants(const TrainingSweepOptions& opts) {
   return out;
 }
 
-nlohmann::json write_training_sweep_table(const TrainingSweepOptions& opts) {
-  const auto variants = list_variants(opts);
+namespace {
+
+// The table of `variants` (the sweep's list, resolved once) from their result files.
+nlohmann::json write_table(const TrainingSweepOptions& opts, const std::vector<Variant>& variants) {
   std::vector<nlohmann::json> rows;
   nlohmann::json pending = nlohmann::json::array();
   for (const auto& v : variants) {
@@ -335,6 +337,12 @@ nlohmann::json write_training_sweep_table(const TrainingSweepOptions& opts) {
   util::write_file_atomic((fs::path(opts.out) / "sweep.md").string(),
                           out["table"].get<std::string>());
   return out;
+}
+
+}  // namespace
+
+nlohmann::json write_training_sweep_table(const TrainingSweepOptions& opts) {
+  return write_table(opts, list_variants(opts));
 }
 
 nlohmann::json run_training_sweep(const TrainingSweepOptions& opts, std::ostream& log) {
@@ -388,9 +396,9 @@ nlohmann::json run_training_sweep(const TrainingSweepOptions& opts, std::ostream
     doc["config_yaml"] = to_yaml(v.config);
     doc["datasets_requested"] = requested_datasets(opts, v.config);
     util::write_file_atomic(result_path(opts, v), doc.dump(2) + "\n");
-    write_training_sweep_table(opts);
+    write_table(opts, variants);
   }
-  auto out = write_training_sweep_table(opts);
+  auto out = write_table(opts, variants);
   out["failed"] = failed;
   out["interrupted"] = interrupted;
   log << "\n=== sweep (" << out["variants"].size() << " of " << variants.size() << " variants done";
