@@ -56,9 +56,8 @@ int main(int argc, char** argv) {
                "left-right consistency confidence (a second forward per image on the mirrored, "
                "swapped pair): its sparsification curve and area beside the oracle's and a "
                "random order's, in the log, the JSON and the markdown table");
-  app.add_option("--lr-tau", ropts.evaluate.lr_tau, "left-right consistency threshold (pixels)")
-      ->capture_default_str()
-      ->check(CLI::NonNegativeNumber);
+  defom::add_key_option(app, config_opts, "--lr-tau", "camera.lr_tau",
+                        "left-right consistency threshold in pixels (default 1)");
   app.add_flag("--time-960x540", ropts.time_forward,
                "also time one forward of a synthetic 960x540 input after a warm-up (the "
                "paper's runtime column; slow on CPU); JSON key time_960x540_s");
@@ -121,6 +120,8 @@ int main(int argc, char** argv) {
       defom::eval::SweepOptions wopts;
       wopts.config_dir = sweep_dir;
       wopts.overrides = config_opts.overrides;
+      wopts.overrides.insert(wopts.overrides.end(), config_opts.flag_overrides.begin(),
+                             config_opts.flag_overrides.end());
       wopts.ckpt_dir = ckpt_dir;
       wopts.fill_deterministic = popts.fill_deterministic;
       wopts.strict = popts.strict;
@@ -131,6 +132,7 @@ int main(int argc, char** argv) {
       wopts.time_forward = ropts.time_forward;
       wopts.time_warmup = ropts.time_warmup;
       wopts.evaluate = ropts.evaluate;
+      wopts.evaluate.lr_tau = defom::load_config({}, wopts.overrides).camera.lr_tau;
       wopts.json_out = ropts.json_out;
       wopts.table_out = table_out.empty() ? sopts.out_dir : table_out;  // --out: the table
       const auto doc = defom::eval::run_sweep(wopts, std::cout);
@@ -139,6 +141,7 @@ int main(int argc, char** argv) {
 
     auto cfg = defom::resolve_config(config_opts);
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
+    ropts.evaluate.lr_tau = cfg.camera.lr_tau;
     const std::string mres =
         defom::eval::parse_middlebury_res(res.empty() ? cfg.eval.middlebury_res : res);
     const auto names = datasets.empty() ? cfg.eval.datasets : datasets;

@@ -43,17 +43,8 @@ int main(int argc, char** argv) {
                  "resize both images by this factor first (e.g. 0.25 for quarter resolution)")
       ->check(CLI::Range(0.01, 4.0));
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
-  auto* geo = "calibrated geometry";
-  app.add_option("--calib", iopts.calib,
-                 "stereo calibration: OpenCV FileStorage YAML/XML (K1 D1 K2 D2 R T [R1 R2 P1 P2]; "
-                 "several files comma-separated are merged), two ROS camera_info files "
-                 "'left.yaml,right.yaml', KITTI calib_cam_to_cam.txt, Middlebury/ETH3D calib.txt")
-      ->group(geo);
-  app.add_option("--rectify-alpha", iopts.rectify_alpha,
-                 "stereoRectify's alpha: 0 = only valid pixels, 1 = all raw pixels kept")
-      ->capture_default_str()
-      ->check(CLI::Range(0.0, 1.0))
-      ->group(geo);
+  const std::string geo = "calibrated geometry (the camera: section of a config)";
+  defom::add_camera_options(app, config_opts, geo);
   app.add_option("--save-rectified", iopts.save_rectified,
                  "folder: the rectified pair and rectified.json (fx fy cx0 cx1 cy, baseline)")
       ->group(geo);
@@ -68,24 +59,6 @@ int main(int argc, char** argv) {
       ->group(geo);
   app.add_option("--cloud-preview", iopts.cloud_preview, "top-down view of the point cloud, X.png")
       ->group(geo);
-  app.add_option("--min-depth", iopts.min_depth, "cloud: drop points nearer than this (m)")
-      ->check(CLI::NonNegativeNumber)
-      ->group(geo);
-  app.add_option("--max-depth", iopts.max_depth, "cloud: drop points farther than this (m)")
-      ->check(CLI::NonNegativeNumber)
-      ->group(geo);
-  app.add_option("--min-confidence", iopts.min_confidence,
-                 "cloud: drop points whose left-right confidence is below (needs --confidence)")
-      ->check(CLI::Range(0.0, 1.0))
-      ->group(geo);
-  app.add_flag("--confidence", iopts.confidence,
-               "left-right consistency: a second forward on the mirrored, swapped pair (doubles "
-               "the time); writes <disp>_conf.pfm/.png (exp(-|dL - dR|)) and <disp>_occ.png")
-      ->group(geo);
-  app.add_option("--lr-tau", iopts.lr_tau, "left-right consistency threshold (pixels)")
-      ->capture_default_str()
-      ->check(CLI::NonNegativeNumber)
-      ->group(geo);
   CLI11_PARSE(app, argc, argv);
   try {
     auto cfg = defom::resolve_config(config_opts);
@@ -96,6 +69,7 @@ int main(int argc, char** argv) {
       throw std::invalid_argument("--left and --right are required");
     defom::models::configure_runtime(threads);
     iopts.write_png = !no_png;
+    defom::eval::set_camera(iopts, cfg.camera);
     auto pairs = defom::eval::expand_pairs(left, right);
     defom::eval::Predictor predictor(cfg.model, popts);
     std::cerr << "defom_infer: " << cfg.model.dinov2_encoder << " model, "

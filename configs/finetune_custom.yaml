@@ -41,4 +41,5 @@ data:
       disparity: png16
       sparse: true
       # protocol: sparse defaults are KITTI's (valid gt > 0, Bad 3 pooled); change with
-      # bad_threshold: 2 and max_disparity: 256 (valid gt < 256)
+      # bad_threshold: 2 and max_disparity: 256 (valid gt < 256); the reported Bad-N columns
+      # (default 0.5, 1, 2, 3, 4) with e.g. bad_thresholds: [1, 2, 3, 5]

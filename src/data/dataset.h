@@ -32,7 +32,7 @@ enum class DispEncoding {
   KenBurnsExr,         // EXR depth + metadata (baseline, focal)
   Exr,                 // custom sets: EXR disparity (first channel), as PFM for validity
   Depth,               // custom sets: depth map (.png 16-bit, .npy, .pfm, .exr by extension),
-                       // disp = SampleFiles::depth_to_disp / value
+                       // disp = SampleFiles::depth_to_disp / value - depth_doffs
 };
 
 // One sample's files, as listed.
@@ -53,6 +53,7 @@ struct SampleFiles {
   bool valid_mask_nonzero = false;  // custom sets, mask_use valid: valid also requires mask != 0
                                     // (the mask is then not kept in StereoSample::mask)
   double depth_to_disp = 0.0;       // DispEncoding::Depth: fx * baseline * depth_scale
+  double depth_doffs = 0.0;         // and cx1 - cx0 (a calibration's; Middlebury's doffs)
 };
 
 // One decoded sample. Images are CV_32FC3 RGB 0..255; disparities CV_32FC1, positive, in pixels.

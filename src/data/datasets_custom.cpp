@@ -7,6 +7,7 @@
 
 #include "data/datasets.h"
 #include "data/datasets_util.h"
+#include "geometry/calib.h"
 
 namespace defom::data {
 
@@ -128,8 +129,27 @@ std::unique_ptr<StereoDataset> make_custom_dataset(const std::string& name,
     fail(name, "declares no samples: give data.custom.<name>.list or the left and right globs");
   std::vector<SampleFiles> samples =
       cfg.list.empty() ? glob_samples(name, cfg, enc) : list_file_samples(name, cfg, enc);
+  // Depth to disparity: fx and baseline as given, or the rectified rig of a calibration file
+  // read by the camera's parser (geometry/calib.h), whose doffs = cx1 - cx0 is subtracted.
+  double fx = cfg.fx, baseline = cfg.baseline, doffs = 0.0;
+  if (enc == DispEncoding::Depth && !cfg.calib.empty()) {
+    geom::StereoCalibration c;
+    try {
+      c = geom::load_calibration(cfg.calib);
+    } catch (const std::exception& e) {
+      fail(name, std::string("calib: ") + e.what());
+    }
+    if (!(c.rectified.fx > 0) || !(c.rectified.baseline_m > 0))
+      fail(name, "calib: " + cfg.calib +
+                     " has no rectified rig (a dataset's images are rectified: give P1/P2, a "
+                     "KITTI or a Middlebury calibration)");
+    fx = c.rectified.fx, baseline = c.rectified.baseline_m, doffs = c.rectified.doffs();
+  }
   for (SampleFiles& s : samples) {
-    if (enc == DispEncoding::Depth) s.depth_to_disp = cfg.fx * cfg.baseline * cfg.depth_scale;
+    if (enc == DispEncoding::Depth) {
+      s.depth_to_disp = fx * baseline * cfg.depth_scale;
+      s.depth_doffs = doffs;
+    }
     s.valid_mask_nonzero = !s.mask.empty() && cfg.mask_use == "valid";
   }
   // The list's own order (globs: sorted), not re-sorted: the user chose it.

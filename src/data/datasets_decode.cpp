@@ -286,6 +286,7 @@ cv::Mat decode_unchecked(const std::string& path, DispEncoding enc, const Sample
       }
       // Depth 0 (no measurement) gives inf, negative depth a negative disparity: both invalid.
       disp = inverse_times(depth, f.depth_to_disp);
+      if (f.depth_doffs != 0.0) disp -= f.depth_doffs;  // d = fx B / Z - (cx1 - cx0)
       valid = finite_positive(disp);
       break;
     }

@@ -7,12 +7,19 @@
 #include <system_error>
 #include <utility>
 
+#include "data/datasets.h"
+
 namespace defom::data::detail {
 
 namespace fs = std::filesystem;
 
 void fail(const std::string& dataset, const std::string& what) {
   throw DatasetError(dataset + ": " + what);
+}
+
+std::unique_ptr<StereoDataset> make_list(const std::string& name, bool sparse,
+                                         std::vector<SampleFiles> samples) {
+  return std::make_unique<ListDataset>(name, sparse, std::move(samples));
 }
 
 std::string clean_root(const std::string& root) {

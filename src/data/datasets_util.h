@@ -1,6 +1,7 @@
 // Internal helpers of the dataset readers (datasets_*.cpp): glob and listing checks.
 #pragma once
 
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -9,6 +10,15 @@
 namespace defom::data::detail {
 
 [[noreturn]] void fail(const std::string& dataset, const std::string& what);
+
+// A ListDataset of the samples, in the order given.
+std::unique_ptr<StereoDataset> make_list(const std::string& name, bool sparse,
+                                         std::vector<SampleFiles> samples);
+
+// "<root>/<rel>" -> "<rel>".
+inline std::string relative_to(const std::string& root, const std::string& path) {
+  return path.substr(root.size() + 1);
+}
 
 // root without trailing slashes ("/" stays "/").
 std::string clean_root(const std::string& root);

@@ -94,11 +94,13 @@ const std::vector<std::string>& region_vocabulary() {
   return names;
 }
 constexpr size_t kRegionSlots = 4;  // all + up to three regions
-// used, name, status, pixels, nonfinite; the sums; has values, the values, has quantiles, them.
-constexpr size_t kRegionDoubles = 5 + kBadThresholds.size() + 3 + 2 + 1 + 1 +
-                                  kBadThresholds.size() + 3 + 1 + kQuantilePercents.size();
 constexpr size_t kImageHeader = 4;  // present, failed, runtime, region count
-constexpr size_t kImageDoubles = kImageHeader + kRegionSlots * kRegionDoubles;
+// The record's size follows the protocol's number of Bad-N thresholds (nb): used, name, status,
+// pixels, nonfinite; the sums; has values, the values, has quantiles, them.
+size_t region_doubles(size_t nb) {
+  return 5 + nb + 3 + 2 + 1 + 1 + nb + 3 + 1 + kQuantilePercents.size();
+}
+size_t image_doubles(size_t nb) { return kImageHeader + kRegionSlots * region_doubles(nb); }
 
 void encode_region(const std::string& name, const RegionResult& r, double* out) {
   const auto& names = region_vocabulary();
@@ -131,10 +133,12 @@ void encode_region(const std::string& name, const RegionResult& r, double* out) 
   }
 }
 
-std::pair<std::string, RegionResult> decode_region(const double* in) {
+std::pair<std::string, RegionResult> decode_region(const double* in,
+                                                   const std::vector<double>& thresholds) {
   size_t k = 1;
   const std::string name = region_vocabulary().at(static_cast<size_t>(in[k++]));
   RegionResult r;
+  r.sums = ErrorSums(thresholds);
   r.status = static_cast<RegionStatus>(static_cast<int>(in[k++]));
   r.pixels = static_cast<std::int64_t>(in[k++]);
   r.nonfinite_predictions = static_cast<std::int64_t>(in[k++]);
@@ -147,6 +151,8 @@ std::pair<std::string, RegionResult> decode_region(const double* in) {
   if (in[k++] != 0.0) {
     MetricValues v;
     v.epe = in[k++];
+    v.bad_thresholds = thresholds;
+    v.bad.resize(thresholds.size());
     for (double& b : v.bad) b = in[k++];
     v.rms = in[k++];
     v.d1 = in[k++];
@@ -223,7 +229,9 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
                                 ", all-reduce given: " + (shard.all_reduce_sum ? "yes" : "no") +
                                 ")");
   // Sharded: this rank's images go into their slots of `records`; the others stay zero.
-  std::vector<double> records(sharded ? n * kImageDoubles : 0, 0.0);
+  const size_t image_len = image_doubles(protocol.bad_thresholds.size());
+  const size_t region_len = region_doubles(protocol.bad_thresholds.size());
+  std::vector<double> records(sharded ? n * image_len : 0, 0.0);
   if (!opts.save_dir.empty()) fs::create_directories(opts.save_dir);
   std::vector<float> conf_err, conf_val;  // pooled valid pixels (with opts.confidence)
   size_t conf_ok = 0;
@@ -246,14 +254,14 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
       if (sharded) {
         if (m.regions.size() + 1 > kRegionSlots)
           throw std::logic_error("sharded evaluation: too many regions");
-        double* rec = &records[i * kImageDoubles];
+        double* rec = &records[i * image_len];
         rec[0] = 1.0;
         rec[2] = secs;
         rec[3] = static_cast<double>(m.regions.size());
         encode_region("all", m.all, rec + kImageHeader);
         for (size_t k = 0; k < m.regions.size(); ++k)
           encode_region(m.regions[k].first, m.regions[k].second,
-                        rec + kImageHeader + (k + 1) * kRegionDoubles);
+                        rec + kImageHeader + (k + 1) * region_len);
       } else {
         result.accumulator.add(m, secs);
       }
@@ -304,8 +312,8 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
     } catch (const std::exception& e) {
       if (opts.stop_on_error) throw;
       if (sharded) {
-        records[i * kImageDoubles] = 0.0;
-        records[i * kImageDoubles + 1] = 1.0;
+        records[i * image_len] = 0.0;
+        records[i * image_len + 1] = 1.0;
       } else {
         ++result.errors;
       }
@@ -315,18 +323,19 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
   }
   if (sharded) {
     shard.all_reduce_sum(records);
-    if (records.size() != n * kImageDoubles)
+    if (records.size() != n * image_len)
       throw std::logic_error("sharded evaluation: the all-reduce changed the record size");
     for (size_t i = 0; i < n; ++i) {
-      const double* rec = &records[i * kImageDoubles];
+      const double* rec = &records[i * image_len];
       if (rec[1] != 0.0) ++result.errors;
       if (rec[0] == 0.0) continue;
       ImageMetrics m;
       m.name = dataset.sample(i).left;
-      m.all = decode_region(rec + kImageHeader).second;
+      m.all = decode_region(rec + kImageHeader, protocol.bad_thresholds).second;
       const size_t regions = static_cast<size_t>(rec[3]);
       for (size_t k = 0; k < regions && k + 1 < kRegionSlots; ++k)
-        m.regions.push_back(decode_region(rec + kImageHeader + (k + 1) * kRegionDoubles));
+        m.regions.push_back(
+            decode_region(rec + kImageHeader + (k + 1) * region_len, protocol.bad_thresholds));
       result.accumulator.add(m, rec[2]);
     }
   }

@@ -57,8 +57,8 @@ void add_error(ErrorSums& s, float err, float gt, double protocol_threshold) {
   s.count += 1;
   s.sum_err += err;
   s.sum_sq_err += static_cast<double>(err) * err;
-  for (std::size_t i = 0; i < kBadThresholds.size(); ++i) {
-    if (err > static_cast<float>(kBadThresholds[i])) s.bad_counts[i] += 1;
+  for (std::size_t i = 0; i < s.bad_thresholds.size(); ++i) {
+    if (err > static_cast<float>(s.bad_thresholds[i])) s.bad_counts[i] += 1;
   }
   const double agt = std::fabs(static_cast<double>(gt));
   if (err > static_cast<float>(kD1AbsThreshold) &&
@@ -104,9 +104,13 @@ void finalize_region(RegionResult& r, std::vector<float>& errors) {
 std::optional<MetricValues> mean_of(const std::vector<const MetricValues*>& vs) {
   if (vs.empty()) return std::nullopt;
   MetricValues m;
+  m.bad_thresholds = vs.front()->bad_thresholds;
+  m.bad.assign(m.bad_thresholds.size(), 0.0);
   bool all_quantiles = true;
   std::array<double, kQuantilePercents.size()> qs{};
   for (const MetricValues* v : vs) {
+    if (v->bad_thresholds != m.bad_thresholds)
+      throw std::logic_error("metrics: images with different Bad-N thresholds in one mean");
     m.epe += v->epe;
     m.rms += v->rms;
     for (std::size_t i = 0; i < m.bad.size(); ++i) m.bad[i] += v->bad[i];
@@ -136,10 +140,16 @@ std::optional<MetricValues> mean_of(const std::vector<const MetricValues*>& vs) 
 // ---- per image ---------------------------------------------------------------------------
 
 ErrorSums& ErrorSums::operator+=(const ErrorSums& o) {
+  if (bad_thresholds.empty() && count == 0) {
+    bad_thresholds = o.bad_thresholds;
+    bad_counts.assign(bad_thresholds.size(), 0);
+  } else if (o.bad_thresholds != bad_thresholds && !(o.bad_thresholds.empty() && o.count == 0)) {
+    throw std::logic_error("metrics: adding error sums with different Bad-N thresholds");
+  }
   count += o.count;
   sum_err += o.sum_err;
   sum_sq_err += o.sum_sq_err;
-  for (std::size_t i = 0; i < bad_counts.size(); ++i) bad_counts[i] += o.bad_counts[i];
+  for (std::size_t i = 0; i < o.bad_counts.size(); ++i) bad_counts[i] += o.bad_counts[i];
   d1_count += o.d1_count;
   protocol_bad_count += o.protocol_bad_count;
   return *this;
@@ -151,11 +161,19 @@ MetricValues MetricValues::from_sums(const ErrorSums& s) {
   MetricValues v;
   v.epe = s.sum_err / n;
   v.rms = std::sqrt(s.sum_sq_err / n);
+  v.bad_thresholds = s.bad_thresholds;
+  v.bad.resize(s.bad_counts.size());
   for (std::size_t i = 0; i < v.bad.size(); ++i)
     v.bad[i] = static_cast<double>(s.bad_counts[i]) / n;
   v.d1 = static_cast<double>(s.d1_count) / n;
   v.bad_protocol = static_cast<double>(s.protocol_bad_count) / n;
   return v;
+}
+
+std::optional<double> MetricValues::bad_at(double t) const {
+  for (std::size_t i = 0; i < bad_thresholds.size() && i < bad.size(); ++i)
+    if (bad_thresholds[i] == t) return bad[i];
+  return std::nullopt;
 }
 
 const RegionResult* ImageMetrics::region(const std::string& region_name) const {
@@ -195,7 +213,9 @@ ImageMetrics evaluate_image(const cv::Mat& pred_in, const cv::Mat& gt_in, const 
 
   ImageMetrics m;
   m.name = name;
+  m.all.sums = ErrorSums(protocol.bad_thresholds);
   std::vector<RegionResult> rres(regions.size());
+  for (RegionResult& r : rres) r.sums = ErrorSums(protocol.bad_thresholds);
   std::vector<float> all_errors;
   std::vector<std::vector<float>> region_errors(regions.size());
   const double thr = protocol.bad_threshold;

@@ -59,8 +59,9 @@
 
 namespace defom::eval {
 
-// The fixed thresholds reported for every set (Bad 0.5/1/2/3/4), and the quantiles (percent).
-constexpr std::array<double, 5> kBadThresholds = {0.5, 1.0, 2.0, 3.0, 4.0};
+// The Bad-N thresholds reported for the paper's sets (Bad 0.5/1/2/3/4; a custom set may list
+// its own, data.custom.<name>.bad_thresholds), and the quantiles (percent).
+constexpr std::array<double, 5> kDefaultBadThresholds = {0.5, 1.0, 2.0, 3.0, 4.0};
 constexpr std::array<int, 4> kQuantilePercents = {50, 90, 95, 99};
 // KITTI D1: e > kD1AbsThreshold px and e / |gt| > kD1RelThreshold.
 constexpr double kD1AbsThreshold = 3.0;
@@ -91,6 +92,8 @@ struct Protocol {
   std::optional<double> gt_less_than;     // g < this
 
   double bad_threshold = 1.0;  // the reported error rate: e > bad_threshold
+  // The Bad-N columns of tables and JSON (increasing, px).
+  std::vector<double> bad_thresholds{kDefaultBadThresholds.begin(), kDefaultBadThresholds.end()};
   Averaging bad_averaging = Averaging::kPooled;
   Averaging epe_averaging = Averaging::kPerImageMean;  // the reference: per-image mean for all
 
@@ -115,7 +118,8 @@ Protocol eth3d_protocol();
 Protocol protocol_by_name(const std::string& name);
 // A user dataset custom:<name> (data.custom.<name>): KITTI-like when sparse (valid gt > 0, Bad 3
 // pooled), Scene Flow-like when dense (|gt| < 192, Bad 1 pooled); the entry's bad_threshold and
-// max_disparity replace the defaults when set (> 0). EPE is the mean of per-image EPEs.
+// max_disparity replace the defaults when set (> 0), its bad_thresholds (when not empty) the
+// reported Bad-N columns. EPE is the mean of per-image EPEs.
 Protocol custom_protocol(const std::string& name, const CustomDatasetConfig& cfg);
 // The protocol of any dataset name defom_eval and validation accept: protocol_by_name's names,
 // "middlebury" (at middlebury_res) and custom:<name> of data (std::invalid_argument if it is not
@@ -130,10 +134,15 @@ struct ErrorSums {
   std::int64_t count = 0;  // pixels with a finite error
   double sum_err = 0.0;
   double sum_sq_err = 0.0;
-  std::array<std::int64_t, kBadThresholds.size()> bad_counts{};  // e > kBadThresholds[i]
+  std::vector<double> bad_thresholds;    // the protocol's Bad-N thresholds (px)
+  std::vector<std::int64_t> bad_counts;  // e > bad_thresholds[i]
   std::int64_t d1_count = 0;
   std::int64_t protocol_bad_count = 0;  // e > Protocol::bad_threshold
 
+  ErrorSums() = default;
+  explicit ErrorSums(const std::vector<double>& thresholds)
+      : bad_thresholds(thresholds), bad_counts(thresholds.size(), 0) {}
+  // Empty sums (no thresholds) take o's thresholds; different thresholds: std::logic_error.
   ErrorSums& operator+=(const ErrorSums& o);
 };
 
@@ -141,13 +150,16 @@ struct ErrorSums {
 struct MetricValues {
   double epe = 0.0;  // = AvgErr
   double rms = 0.0;
-  std::array<double, kBadThresholds.size()> bad{};  // Bad 0.5, 1, 2, 3, 4
+  std::vector<double> bad_thresholds;  // px, as the protocol's
+  std::vector<double> bad;             // Bad bad_thresholds[i]
   double d1 = 0.0;
   double bad_protocol = 0.0;  // Bad Protocol::bad_threshold
   // A50, A90, A95, A99; absent for pooled values (they would need every error).
   std::optional<std::array<double, kQuantilePercents.size()>> quantiles;
 
   static MetricValues from_sums(const ErrorSums& s);  // requires s.count > 0; no quantiles
+  // Bad t when t is one of bad_thresholds, else nullopt.
+  std::optional<double> bad_at(double t) const;
 };
 
 enum class RegionStatus {

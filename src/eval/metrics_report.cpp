@@ -32,8 +32,8 @@ nlohmann::json sums_json(const ErrorSums& s) {
   j["sum_err"] = s.sum_err;
   j["sum_sq_err"] = s.sum_sq_err;
   nlohmann::json bad = nlohmann::json::object();
-  for (std::size_t i = 0; i < kBadThresholds.size(); ++i) {
-    bad["bad" + threshold_key(kBadThresholds[i])] = s.bad_counts[i];
+  for (std::size_t i = 0; i < s.bad_thresholds.size() && i < s.bad_counts.size(); ++i) {
+    bad["bad" + threshold_key(s.bad_thresholds[i])] = s.bad_counts[i];
   }
   j["bad_counts"] = bad;
   j["d1_count"] = s.d1_count;
@@ -163,8 +163,8 @@ nlohmann::json to_json(const MetricValues& v) {
   j["epe"] = v.epe;
   j["avgerr"] = v.epe;
   j["rms"] = v.rms;
-  for (std::size_t i = 0; i < kBadThresholds.size(); ++i) {
-    j["bad" + threshold_key(kBadThresholds[i])] = v.bad[i] * 100.0;
+  for (std::size_t i = 0; i < v.bad_thresholds.size() && i < v.bad.size(); ++i) {
+    j["bad" + threshold_key(v.bad_thresholds[i])] = v.bad[i] * 100.0;
   }
   j["d1"] = v.d1 * 100.0;
   j["bad_protocol"] = v.bad_protocol * 100.0;
@@ -200,12 +200,19 @@ nlohmann::json to_json(const ImageMetrics& m) {
 }
 
 std::string markdown_table(const std::vector<DatasetSummary>& summaries, bool with_regions) {
+  // A Bad-N column for every threshold any set reports, increasing; "-" where a set has none.
+  std::vector<double> thresholds;
+  for (const DatasetSummary& s : summaries)
+    for (double t : s.protocol.bad_thresholds)
+      if (std::find(thresholds.begin(), thresholds.end(), t) == thresholds.end())
+        thresholds.push_back(t);
+  std::sort(thresholds.begin(), thresholds.end());
   std::string out = "| dataset | images | skipped | EPE";
-  for (double t : kBadThresholds) out += " | Bad" + threshold_key(t);
+  for (double t : thresholds) out += " | Bad" + threshold_key(t);
   out += " | D1 | RMS";
   for (int q : kQuantilePercents) out += " | A" + std::to_string(q);
   out += " |\n|---|---:|---:|---:";
-  for (std::size_t i = 0; i < kBadThresholds.size(); ++i) out += "|---:";
+  for (std::size_t i = 0; i < thresholds.size(); ++i) out += "|---:";
   out += "|---:|---:";
   for (std::size_t i = 0; i < kQuantilePercents.size(); ++i) out += "|---:";
   out += "|\n";
@@ -219,8 +226,13 @@ std::string markdown_table(const std::vector<DatasetSummary>& summaries, bool wi
     std::string line = "| " + label + " | " + std::to_string(r.images_used) + " | " +
                        std::to_string(r.images_skipped) + " | " +
                        fmt_px(get(px, [](const MetricValues& v) { return v.epe; }));
-    for (std::size_t i = 0; i < kBadThresholds.size(); ++i) {
-      line += " | " + fmt_pct(get(rates, [i](const MetricValues& v) { return v.bad[i]; }));
+    for (double t : thresholds) {
+      const auto& own = s.protocol.bad_thresholds;
+      if (std::find(own.begin(), own.end(), t) == own.end()) {
+        line += " | -";
+        continue;
+      }
+      line += " | " + fmt_pct(get(rates, [t](const MetricValues& v) { return v.bad_at(t); }));
     }
     line += " | " + fmt_pct(get(rates, [](const MetricValues& v) { return v.d1; }));
     line += " | " + fmt_px(get(px, [](const MetricValues& v) { return v.rms; }));

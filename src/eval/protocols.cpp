@@ -63,6 +63,7 @@ nlohmann::json Protocol::to_json() const {
   j["display_name"] = display_name;
   j["valid_rule"] = valid_rule();
   j["bad_threshold"] = bad_threshold;
+  j["bad_thresholds"] = bad_thresholds;
   j["bad_label"] = bad_label;
   j["bad_averaging"] = averaging_name(bad_averaging);
   j["epe_averaging"] = averaging_name(epe_averaging);
@@ -157,6 +158,7 @@ Protocol custom_protocol(const std::string& name, const CustomDatasetConfig& cfg
     p.bad_threshold = 1.0;
   }
   if (cfg.bad_threshold > 0) p.bad_threshold = cfg.bad_threshold;
+  if (!cfg.bad_thresholds.empty()) p.bad_thresholds = cfg.bad_thresholds;
   p.bad_averaging = Averaging::kPooled;
   char label[32];
   std::snprintf(label, sizeof label, "Out%g", p.bad_threshold);

@@ -66,6 +66,16 @@ std::vector<StereoPair> expand_pairs(const std::string& left, const std::string&
   return pairs;
 }
 
+void set_camera(InferOptions& o, const CameraConfig& camera) {
+  o.calib = camera.calib;
+  o.rectify_alpha = camera.rectify_alpha;
+  o.confidence = camera.confidence;
+  o.lr_tau = camera.lr_tau;
+  o.min_depth = camera.min_depth;
+  o.max_depth = camera.max_depth;
+  o.min_confidence = camera.min_confidence;
+}
+
 namespace {
 
 // `path` as given for one pair; for several, the file name prefixed by the frame's stem.

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "infer/predictor.h"
+#include "io/config.h"
 
 namespace defom::eval {
 
@@ -43,6 +44,10 @@ struct InferOptions {
   bool confidence = false;  // left-right check: a second forward on the mirrored swapped pair
   double lr_tau = 1.0;      // consistency threshold (pixels)
 };
+
+// The camera section's values (calib, rectify_alpha, confidence, lr_tau, depth and confidence
+// filters) into o: defom_infer's flags and a config's camera: are one source.
+void set_camera(InferOptions& o, const CameraConfig& camera);
 
 struct InferResult {
   std::string pfm, png;

@@ -226,6 +226,9 @@ void set_custom_key(Config& cfg, const std::string& name, const std::string& key
           target = parse_string(value, ctx);
         } else if constexpr (std::is_same_v<T, bool>) {
           target = parse_bool(value, ctx);
+        } else if constexpr (std::is_same_v<T, std::vector<double>>) {
+          target =
+              parse_list<double>(value, ctx, "a list of numbers (e.g. [1, 3, 5])", parse_double);
         } else {
           static_assert(std::is_same_v<T, double>);
           target = parse_double(value, ctx);
@@ -348,7 +351,7 @@ void apply_document(Config& cfg, const YAML::Node& root, const Source& src) {
   if (!root.IsDefined() || root.IsNull()) return;  // an empty file changes nothing
   if (!root.IsMap())
     fail(where(src, root.Mark()) +
-         ": expected a mapping with the sections model, train, eval, data (and optionally "
+         ": expected a mapping with the sections model, train, eval, data, camera (and optionally "
          "include) at the top level, got " +
          describe(root));
 
@@ -361,7 +364,7 @@ void apply_document(Config& cfg, const YAML::Node& root, const Source& src) {
     const std::string name = scalar_key(kv.first, src, "top-level");
     if (std::find(top.begin(), top.end(), name) == top.end())
       fail(where(src, kv.first.Mark()) + ": unknown section '" + name + "'" +
-           did_you_mean(name, top) + "; the sections are model, train, eval, data");
+           did_you_mean(name, top) + "; the sections are model, train, eval, data, camera");
     if (!seen.insert(name).second)
       fail(where(src, kv.first.Mark()) + ": section '" + name + "' appears twice");
     if (name == "include") apply_includes(cfg, kv.second, kv.first, src);

@@ -119,12 +119,16 @@ struct CustomDatasetConfig {
   double depth_scale = 1.0;        // depth: file units per metre (1000 for millimetres)
   double fx = 0.0;                 // depth: focal length in pixels
   double baseline = 0.0;           // depth: baseline in metres
+  std::string calib;               // depth: instead of fx + baseline, a calibration file of the
+                                   // rectified rig (geometry/calib.h formats); its doffs too
   std::string mask_use = "valid";  // the mask column/glob: valid (mask 0 = no ground truth) or
                                    // noc (non-occluded where set: an evaluation region only)
-  // Evaluation protocol: the reported Bad-N threshold (px; 0 = 3 when sparse as KITTI, 1 when
-  // dense as Scene Flow) and the largest disparity scored (valid gt < max_disparity; 0 = no
-  // bound when sparse, 192 when dense).
+  // Evaluation protocol: the headline Bad-N threshold (px; 0 = 3 when sparse as KITTI, 1 when
+  // dense as Scene Flow), the Bad-N thresholds the tables and JSON report (px, increasing;
+  // empty = 0.5, 1, 2, 3, 4 as for the paper's sets) and the largest disparity scored (valid
+  // gt < max_disparity; 0 = no bound when sparse, 192 when dense).
   double bad_threshold = 0.0;
+  std::vector<double> bad_thresholds;
   double max_disparity = 0.0;
 };
 bool operator==(const CustomDatasetConfig& a, const CustomDatasetConfig& b);
@@ -147,11 +151,28 @@ inline std::string custom_dataset_key(const std::string& name) {
   return is_custom_dataset(name) ? name.substr(7) : std::string();
 }
 
+// A calibrated camera for defom_infer (and defom_eval --confidence's lr_tau): the calibration
+// and what is derived from it (geometry/). defom_infer's flags --calib, --rectify-alpha,
+// --confidence, --lr-tau, --min-depth, --max-depth and --min-confidence set these keys.
+struct CameraConfig {
+  // Calibration file(s) (geometry/calib.h: OpenCV FileStorage, 'left.yaml,right.yaml' ROS
+  // camera_info, KITTI calib_cam_to_cam.txt, Middlebury/ETH3D calib.txt); '' = the pairs are
+  // rectified and only disparity is computed. Relative to the working directory.
+  std::string calib;
+  double rectify_alpha = 0.0;  // stereoRectify's alpha (fisheye: balance), [0, 1]
+  bool confidence = false;     // left-right check: a second forward on the mirrored pair
+  double lr_tau = 1.0;         // consistency threshold (px)
+  double min_depth = 0.0;      // point cloud filters (m; 0 = no bound)
+  double max_depth = 0.0;
+  double min_confidence = 0.0;  // [0, 1], needs confidence
+};
+
 struct Config {
   ModelConfig model;
   TrainConfig train;
   EvalConfig eval;
   DataConfig data;
+  CameraConfig camera;
 };
 
 // Field-by-field equality (every field of every section; doubles compared exactly).

@@ -54,6 +54,70 @@ void add_iteration_options(CLI::App& app, ConfigOptions& opts) {
       ->type_name("N");
 }
 
+namespace {
+
+// A YAML double-quoted scalar holding `v` exactly.
+std::string yaml_quoted(const std::string& v) {
+  std::string quoted = "\"";
+  for (const char ch : v) {
+    if (ch == '"' || ch == '\\') quoted += '\\';
+    quoted += ch;
+  }
+  return quoted + "\"";
+}
+
+CLI::Option* add_override(CLI::App& app, ConfigOptions& opts, const std::string& flag,
+                          const std::string& key, const std::string& help, bool quote) {
+  return app.add_option_function<std::string>(
+      flag,
+      [&opts, key, quote](const std::string& v) {
+        opts.flag_overrides.push_back(key + "=" + (quote ? yaml_quoted(v) : v));
+      },
+      help + " (" + key + ")");
+}
+
+}  // namespace
+
+CLI::Option* add_key_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
+                            const std::string& key, const std::string& help) {
+  return add_override(app, opts, flag, key, help, /*quote=*/false)->type_name("X");
+}
+
+CLI::Option* add_key_string_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
+                                   const std::string& key, const std::string& help) {
+  return add_override(app, opts, flag, key, help, /*quote=*/true)->type_name("FILE");
+}
+
+void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& group) {
+  add_key_string_option(app, opts, "--calib", "camera.calib",
+                        "stereo calibration: OpenCV FileStorage YAML/XML (K1 D1 K2 D2 R T [R1 R2 "
+                        "P1 P2]; several files comma-separated are merged), two ROS camera_info "
+                        "files 'left.yaml,right.yaml', KITTI calib_cam_to_cam.txt, "
+                        "Middlebury/ETH3D calib.txt")
+      ->group(group);
+  const struct {
+    const char* flag;
+    const char* key;
+    const char* help;
+  } numbers[] = {
+      {"--rectify-alpha", "camera.rectify_alpha",
+       "stereoRectify's alpha: 0 = only valid pixels, 1 = all raw pixels kept (default 0)"},
+      {"--lr-tau", "camera.lr_tau", "left-right consistency threshold in pixels (default 1)"},
+      {"--min-depth", "camera.min_depth", "cloud: drop points nearer than this (m)"},
+      {"--max-depth", "camera.max_depth", "cloud: drop points farther than this (m)"},
+      {"--min-confidence", "camera.min_confidence",
+       "cloud: drop points whose left-right confidence is below, in [0, 1] (needs "
+       "--confidence)"},
+  };
+  for (const auto& n : numbers) add_key_option(app, opts, n.flag, n.key, n.help)->group(group);
+  app.add_flag_callback(
+         "--confidence", [&opts] { opts.flag_overrides.push_back("camera.confidence=true"); },
+         "left-right consistency: a second forward on the mirrored, swapped pair (doubles the "
+         "time); writes <disp>_conf.pfm/.png (exp(-|dL - dR|)) and <disp>_occ.png "
+         "(camera.confidence)")
+      ->group(group);
+}
+
 Config resolve_config(const ConfigOptions& opts) {
   std::vector<std::string> overrides = opts.overrides;
   overrides.insert(overrides.end(), opts.flag_overrides.begin(), opts.flag_overrides.end());

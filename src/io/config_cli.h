@@ -13,7 +13,8 @@
 
 namespace CLI {
 class App;
-}
+class Option;
+}  // namespace CLI
 
 namespace defom {
 
@@ -32,6 +33,18 @@ void add_config_options(CLI::App& app, ConfigOptions& opts);
 // --iters N and --scale-iters N: the test-mode iterations, eval.valid_iters and eval.scale_iters
 // of the configuration (one source for every binary), which these flags override.
 void add_iteration_options(CLI::App& app, ConfigOptions& opts);
+
+// A flag that sets one configuration key (after --set), value as typed (YAML syntax); the key's
+// checks and errors are the configuration's. Returns the option for further settings (group).
+CLI::Option* add_key_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
+                            const std::string& key, const std::string& help);
+// The same for a string value (a path): quoted, so that any text stays a string.
+CLI::Option* add_key_string_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
+                                   const std::string& key, const std::string& help);
+
+// The camera section's flags (defom_infer): --calib, --rectify-alpha, --confidence, --lr-tau,
+// --min-depth, --max-depth and --min-confidence set camera.<key>; in `group` of the help.
+void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& group);
 
 // load_config(opts.config_files, opts.overrides + opts.flag_overrides): defaults -> files ->
 // overrides -> validate. Throws ConfigError.

@@ -81,6 +81,13 @@ const std::vector<Field>& fields() {
       DEFOM_FIELD(data, datasets_root),
       DEFOM_FIELD(data, roots),
       DEFOM_FIELD(data, custom),
+      DEFOM_FIELD(camera, calib),
+      DEFOM_FIELD(camera, rectify_alpha),
+      DEFOM_FIELD(camera, confidence),
+      DEFOM_FIELD(camera, lr_tau),
+      DEFOM_FIELD(camera, min_depth),
+      DEFOM_FIELD(camera, max_depth),
+      DEFOM_FIELD(camera, min_confidence),
   };
   return table;
 }
@@ -99,8 +106,10 @@ const std::vector<CustomField>& custom_fields() {
       {"depth_scale", &C::depth_scale},
       {"fx", &C::fx},
       {"baseline", &C::baseline},
+      {"calib", &C::calib},
       {"mask_use", &C::mask_use},
       {"bad_threshold", &C::bad_threshold},
+      {"bad_thresholds", &C::bad_thresholds},
       {"max_disparity", &C::max_disparity},
   };
   return table;
@@ -128,7 +137,7 @@ bool valid_custom_name(const std::string& name) {
 }
 
 const std::vector<std::string>& section_names() {
-  static const std::vector<std::string> names = {"model", "train", "eval", "data"};
+  static const std::vector<std::string> names = {"model", "train", "eval", "data", "camera"};
   return names;
 }
 
@@ -287,6 +296,8 @@ std::string format_custom_value(const CustomDatasetConfig& entry, const CustomFi
           return format_string(v);
         } else if constexpr (std::is_same_v<T, bool>) {
           return v ? "true" : "false";
+        } else if constexpr (std::is_same_v<T, std::vector<double>>) {
+          return format_list(v, format_double);
         } else {
           return format_double(v);
         }

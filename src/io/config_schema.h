@@ -31,8 +31,9 @@ struct Field {
 const std::vector<Field>& fields();
 
 // The keys of one data.custom.<name> entry, in printing order.
-using CustomMember = std::variant<std::string CustomDatasetConfig::*, bool CustomDatasetConfig::*,
-                                  double CustomDatasetConfig::*>;
+using CustomMember =
+    std::variant<std::string CustomDatasetConfig::*, bool CustomDatasetConfig::*,
+                 double CustomDatasetConfig::*, std::vector<double> CustomDatasetConfig::*>;
 struct CustomField {
   const char* name;
   CustomMember member;

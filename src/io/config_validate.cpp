@@ -101,10 +101,32 @@ void check_custom(Checker& c, const std::string& name, const CustomDatasetConfig
   }
   if (cd.disparity == "depth") {
     c.positive(k + "depth_scale", cd.depth_scale);
-    if (!(cd.fx > 0)) c.add(k + "fx", "must be > 0 (focal length in pixels) for disparity: depth");
-    if (!(cd.baseline > 0)) c.add(k + "baseline", "must be > 0 (metres) for disparity: depth");
+    if (!cd.calib.empty()) {
+      if (cd.fx != 0 || cd.baseline != 0)
+        c.add(k + "calib", "give either a calibration file or fx and baseline, not both");
+    } else {
+      if (!(cd.fx > 0))
+        c.add(k + "fx",
+              "must be > 0 (focal length in pixels) for disparity: depth (or give calib)");
+      if (!(cd.baseline > 0)) c.add(k + "baseline", "must be > 0 (metres) for disparity: depth");
+    }
+  } else if (!cd.calib.empty()) {
+    c.add(k + "calib", "is used for disparity: depth only (to turn depth into disparity)");
   }
   if (!(cd.bad_threshold >= 0)) c.add(k + "bad_threshold", "must be >= 0 (0 = the default)");
+  for (size_t i = 0; i < cd.bad_thresholds.size(); ++i) {
+    const double t = cd.bad_thresholds[i];
+    if (!std::isfinite(t) || !(t >= 0)) {
+      c.add(k + "bad_thresholds", "must hold finite numbers >= 0 (px)");
+      break;
+    }
+    if (i > 0 && !(t > cd.bad_thresholds[i - 1])) {
+      c.add(k + "bad_thresholds", "must be increasing, each threshold once (e.g. [1, 3, 5])");
+      break;
+    }
+  }
+  if (cd.bad_thresholds.size() > 8)
+    c.add(k + "bad_thresholds", "at most 8 thresholds (a table column each)");
   if (!(cd.max_disparity >= 0)) c.add(k + "max_disparity", "must be >= 0 (0 = the default)");
 }
 
@@ -255,6 +277,20 @@ std::vector<Problem> check(const Config& cfg) {
   for (const auto& kv : d.roots)
     if (kv.first.empty()) c.add("data.roots", "has an entry with an empty dataset name");
   for (const auto& [name, cd] : d.custom) check_custom(c, name, cd);
+
+  // camera
+  const CameraConfig& cam = cfg.camera;
+  if (!(cam.rectify_alpha >= 0 && cam.rectify_alpha <= 1))
+    c.add("camera.rectify_alpha", "must be in [0, 1] (0 = only valid pixels, 1 = all kept)");
+  if (!(cam.lr_tau >= 0)) c.add("camera.lr_tau", "must be >= 0 (pixels)");
+  if (!(cam.min_depth >= 0)) c.add("camera.min_depth", "must be >= 0 (metres; 0 = no bound)");
+  if (!(cam.max_depth >= 0)) c.add("camera.max_depth", "must be >= 0 (metres; 0 = no bound)");
+  if (cam.max_depth > 0 && cam.max_depth <= cam.min_depth)
+    c.add("camera.max_depth", "must be larger than camera.min_depth");
+  if (!(cam.min_confidence >= 0 && cam.min_confidence <= 1))
+    c.add("camera.min_confidence", "must be in [0, 1]");
+  else if (cam.min_confidence > 0 && !cam.confidence)
+    c.add("camera.min_confidence", "needs camera.confidence (the left-right check) to be true");
 
   return c.problems();
 }

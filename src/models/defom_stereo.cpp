@@ -1,8 +1,8 @@
 #include "models/defom_stereo.h"
 
 #include <ATen/autocast_mode.h>
+#include <ATen/record_function.h>
 
-#include <chrono>
 #include <cmath>
 #include <optional>
 #include <set>
@@ -14,24 +14,23 @@ namespace nn = torch::nn;
 
 namespace {
 
-// Times a stage into StageTimes when profiling (no cost otherwise).
-class StageTimer {
+// A named stage of the forward ("defom::dav2", "defom::lookups", ...) as a LibTorch
+// RecordFunction range (RecordScope::USER_SCOPE): defom_bench times them with a callback
+// (tools/bench.cpp, stage_seconds); with no callback registered a range costs one check.
+class StageRange {
  public:
-  StageTimer(StageTimes* t, const char* stage) : times_(t), stage_(stage) {
-    if (times_) start_ = std::chrono::steady_clock::now();
+  explicit StageRange(const char* name) {
+    range_.emplace(at::RecordScope::USER_SCOPE);
+    if (range_->isActive()) {
+      range_->before(name, c10::ArrayRef<const c10::IValue>{});
+    } else {
+      range_.reset();
+    }
   }
-  ~StageTimer() { stop(); }
-  void stop() {
-    if (!times_) return;
-    times_->add(stage_,
-                std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count());
-    times_ = nullptr;
-  }
+  void stop() { range_.reset(); }  // ends the range (the destructor does too)
 
  private:
-  StageTimes* times_;
-  const char* stage_;
-  std::chrono::steady_clock::time_point start_;
+  std::optional<at::RecordFunction> range_;
 };
 
 // CPU autocast to bfloat16 for the scope (model.precision: bf16): convolutions and matrix products
@@ -161,10 +160,10 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   if (bf16) autocast.emplace(true);
 
   DefomEncoderOutput dav2;
-  StageTimer t_dav2(profile, "dav2");
+  StageRange t_dav2("defom::dav2");
   if (defomencoder) dav2 = defomencoder(left, right, danv2_io_size(h, w, cfg.n_downsample), trace);
   t_dav2.stop();
-  StageTimer t_enc(profile, "encoders");
+  StageRange t_enc("defom::encoders");
 
   auto cnet_out = cnet->forward(left, dav2.context, cfg.n_gru_layers);
   torch::Tensor fmap1, fmap2;
@@ -202,7 +201,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   }
 
   t_enc.stop();
-  StageTimer t_vol(profile, "corr_volume");
+  StageRange t_vol("defom::corr_volume");
   std::optional<AutocastScope> fp32_corr;
   if (bf16) fp32_corr.emplace(false);  // the correlation volume and lookups stay fp32 (reference)
   CorrBlock1D corr_fn(fmap1, fmap2, cfg.corr_levels, cfg.corr_radius, cfg.scale_list,
@@ -223,10 +222,10 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
     const bool want_mask = !test_mode || itr == iters - 1 || trace;
     UpdateOutput upd;
     if (itr < scale_iters) {
-      StageTimer t_look(profile, "lookups");
+      StageRange t_look("defom::lookups");
       auto corr = corr_fn.scale_lookup(disp);
       t_look.stop();
-      StageTimer t_upd(profile, "scale_updates");
+      StageRange t_upd("defom::scale_updates");
       upd = scale_update_block->forward(net, inp, corr, disp, want_mask);
       // Scale update (paper Eq. 5): d <- relu6(exp(0.25 * head)) * d.
       auto scale = torch::relu6(torch::exp(0.25 * upd.head.to(torch::kFloat32)));
@@ -236,10 +235,10 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
         (*trace)[p + "scale"] = scale;
       }
     } else {
-      StageTimer t_look(profile, "lookups");
+      StageRange t_look("defom::lookups");
       auto corr = corr_fn.pyramid_lookup(disp);
       t_look.stop();
-      StageTimer t_upd(profile, "delta_updates");
+      StageRange t_upd("defom::delta_updates");
       upd = update_block->forward(net, inp, corr, disp, want_mask);
       // Delta update, limited to the search range to avoid instability (reference).
       auto delta = torch::clamp(upd.head.to(torch::kFloat32), -max_delta, max_delta);
@@ -254,7 +253,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
       for (size_t l = 0; l < net.size(); ++l) (*trace)[p + "net" + std::to_string(l)] = net[l];
     }
     if (test_mode && itr < iters - 1) continue;
-    StageTimer t_up(profile, "upsampling");
+    StageRange t_up("defom::upsampling");
     auto up = upsample_disp(disp, upd.mask.to(torch::kFloat32));
     if (trace) (*trace)["output.pred" + std::to_string(predictions.size())] = up;
     predictions.push_back(up);

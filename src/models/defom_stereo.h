@@ -19,12 +19,10 @@ namespace defom::models {
 // Named intermediates of one forward, keyed as the golden files record them.
 using Trace = std::map<std::string, torch::Tensor>;
 
-// Wall time per forward stage (defom_bench): dav2, encoders, corr_volume, lookups,
-// scale_updates, delta_updates, upsampling. Accumulates over calls.
-struct StageTimes {
-  std::map<std::string, double> seconds;
-  void add(const std::string& stage, double s) { seconds[stage] += s; }
-};
+// The forward's stages, each a LibTorch RecordFunction range (RecordScope::USER_SCOPE) named
+// "defom::<stage>", which defom_bench times.
+inline constexpr const char* kForwardStages[] = {
+    "dav2", "encoders", "corr_volume", "lookups", "scale_updates", "delta_updates", "upsampling"};
 
 // What forward() needs of the input height and width: the context encoder and the DPT context
 // maps work at 1/2^n_downsample, half and a quarter of that (2^(n_downsample+2): 16 for the
@@ -66,7 +64,6 @@ struct DEFOMStereoImpl : torch::nn::Module {
   int64_t count_parameters(bool trainable_only) const;
 
   ModelConfig cfg;
-  StageTimes* profile = nullptr;    // set by benchmarks; nullptr = no timing
   torch::Tensor img_mean, img_std;  // buffers "mean" and "std" (ImageNet x 255)
   DefomEncoder defomencoder{nullptr};
   BasicEncoder fnet{nullptr};

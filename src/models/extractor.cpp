@@ -209,15 +209,24 @@ static nn::Sequential make_layer(int64_t& in_planes, int64_t dim, const std::str
   return layer;
 }
 
+// The stem both encoders share (the reference's BasicEncoder / MultiBasicEncoder __init__):
+// norm1, conv1 (7x7, stride 2 when downsample > 2), layer1-3 (64, 96, 128 channels, strided when
+// downsample > 1 / > 0), registered in this order (the state dict's). Returns in_planes (128).
+template <class Encoder>
+int64_t register_stem(Encoder& e, const std::string& norm_fn, int64_t downsample) {
+  e.norm1 = make_norm(norm_fn, 64);
+  e.register_module("norm1", e.norm1.ptr());
+  e.conv1 = e.register_module("conv1", conv(3, 64, 7, 1 + (downsample > 2), 3));
+  int64_t in_planes = 64;
+  e.layer1 = e.register_module("layer1", make_layer(in_planes, 64, norm_fn, 1));
+  e.layer2 = e.register_module("layer2", make_layer(in_planes, 96, norm_fn, 1 + (downsample > 1)));
+  e.layer3 = e.register_module("layer3", make_layer(in_planes, 128, norm_fn, 1 + (downsample > 0)));
+  return in_planes;
+}
+
 BasicEncoderImpl::BasicEncoderImpl(int64_t d_dim, int64_t output_dim, const std::string& norm_fn,
                                    int64_t downsample) {
-  norm1 = make_norm(norm_fn, 64);
-  register_module("norm1", norm1.ptr());
-  conv1 = register_module("conv1", conv(3, 64, 7, 1 + (downsample > 2), 3));
-  int64_t in_planes = 64;
-  layer1 = register_module("layer1", make_layer(in_planes, 64, norm_fn, 1));
-  layer2 = register_module("layer2", make_layer(in_planes, 96, norm_fn, 1 + (downsample > 1)));
-  layer3 = register_module("layer3", make_layer(in_planes, 128, norm_fn, 1 + (downsample > 0)));
+  register_stem(*this, norm_fn, downsample);
   if (d_dim > 0) convd = register_module("convd", ConvBlock(d_dim, 128, norm_fn));
   conv2 = register_module("conv2", conv(128, output_dim, 1));
   init_encoder(*this);
@@ -234,13 +243,7 @@ MultiBasicEncoderImpl::MultiBasicEncoderImpl(int64_t d_dim, const std::vector<in
                                              const std::string& norm_fn, int64_t downsample,
                                              double drop_path)
     : drop_path_rate(drop_path) {
-  norm1 = make_norm(norm_fn, 64);
-  register_module("norm1", norm1.ptr());
-  conv1 = register_module("conv1", conv(3, 64, 7, 1 + (downsample > 2), 3));
-  int64_t in_planes = 64;
-  layer1 = register_module("layer1", make_layer(in_planes, 64, norm_fn, 1));
-  layer2 = register_module("layer2", make_layer(in_planes, 96, norm_fn, 1 + (downsample > 1)));
-  layer3 = register_module("layer3", make_layer(in_planes, 128, norm_fn, 1 + (downsample > 0)));
+  int64_t in_planes = register_stem(*this, norm_fn, downsample);
   layer4 = register_module("layer4", make_layer(in_planes, 128, norm_fn, 2));
   layer5 = register_module("layer5", make_layer(in_planes, 128, norm_fn, 2));
   // output_dim = [hidden_dims, context_dims] with context_dims = hidden_dims; the reference

@@ -11,6 +11,7 @@
 
 #include "models/defom_stereo.h"
 #include "models/fill.h"
+#include "util/clock.h"
 
 namespace defom::eval {
 
@@ -56,10 +57,6 @@ void count_op(const at::RecordFunction& fn) {
   }
 }
 
-double now() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
-
 // Per-operator profile: time of the outermost ATen call only (nested calls are inside it),
 // keyed by operator and its first two input shapes so that each convolution stands apart.
 struct OpStat {
@@ -99,7 +96,7 @@ std::map<std::string, OpStat> profile_ops(const std::function<void()>& fn) {
             if (g_depth++ > 0) return nullptr;
             auto ctx = std::make_unique<OpContext>();
             ctx->key = shape_key(f);
-            ctx->start = now();
+            ctx->start = util::monotonic_seconds();
             return ctx;
           },
           [](const at::RecordFunction&, at::ObserverContext* c) {
@@ -107,7 +104,7 @@ std::map<std::string, OpStat> profile_ops(const std::function<void()>& fn) {
             if (!c) return;
             auto* ctx = static_cast<OpContext*>(c);
             auto& s = (*g_ops)[ctx->key];
-            s.seconds += now() - ctx->start;
+            s.seconds += util::monotonic_seconds() - ctx->start;
             ++s.calls;
           })
           .needsInputs(true)
@@ -116,6 +113,36 @@ std::map<std::string, OpStat> profile_ops(const std::function<void()>& fn) {
   at::removeCallback(handle);
   g_ops = nullptr;
   return ops;
+}
+
+// Wall time of the forward's stages: the "defom::<stage>" RecordFunction ranges of
+// models/defom_stereo.cpp (RecordScope::USER_SCOPE), summed per stage over fn's forwards.
+struct StageContext : at::ObserverContext {
+  double start = 0;
+};
+thread_local std::map<std::string, double>* g_stages = nullptr;
+
+std::map<std::string, double> stage_seconds(const std::function<void()>& fn) {
+  std::map<std::string, double> stages;
+  g_stages = &stages;
+  auto handle = at::addThreadLocalCallback(
+      at::RecordFunctionCallback(
+          [](const at::RecordFunction&) -> std::unique_ptr<at::ObserverContext> {
+            auto ctx = std::make_unique<StageContext>();
+            ctx->start = util::monotonic_seconds();
+            return ctx;
+          },
+          [](const at::RecordFunction& f, at::ObserverContext* c) {
+            const std::string name = f.name();
+            if (name.rfind("defom::", 0) != 0 || !c) return;
+            (*g_stages)[name.substr(7)] +=
+                util::monotonic_seconds() - static_cast<StageContext*>(c)->start;
+          })
+          .scopes({at::RecordScope::USER_SCOPE}));
+  fn();
+  at::removeCallback(handle);
+  g_stages = nullptr;
+  return stages;
 }
 
 }  // namespace
@@ -140,10 +167,10 @@ std::pair<double, double> conv_peak_gflops() {
   const double gflop = 2.0 * 384 * 128 * 9 * 136 * 240 / 1e9;
   auto time = [&](const torch::Tensor& in) {
     conv(in);
-    const double t0 = now();
+    const double t0 = util::monotonic_seconds();
     const int reps = 5;
     for (int i = 0; i < reps; ++i) conv(in);
-    return gflop * reps / (now() - t0);
+    return gflop * reps / (util::monotonic_seconds() - t0);
   };
   const double nchw = time(x);
   conv->weight.set_data(conv->weight.contiguous(torch::MemoryFormat::ChannelsLast));
@@ -181,12 +208,12 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
     r.width = w;
     r.gflop = count_gflop(run);  // also the first warm-up
     for (int i = 1; i < opts.warmup; ++i) run();
-    models::StageTimes times;
-    model->profile = &times;
-    const double t0 = now();
-    for (int i = 0; i < opts.repeats; ++i) run();
-    r.seconds = (now() - t0) / opts.repeats;
-    model->profile = nullptr;
+    std::map<std::string, double> stages;
+    const double t0 = util::monotonic_seconds();
+    stages = stage_seconds([&] {
+      for (int i = 0; i < opts.repeats; ++i) run();
+    });
+    r.seconds = (util::monotonic_seconds() - t0) / opts.repeats;
     if (opts.top_ops > 0) {
       auto ops = profile_ops(run);
       std::vector<std::pair<std::string, OpStat>> sorted(ops.begin(), ops.end());
@@ -201,10 +228,7 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
             << std::setw(6) << sorted[i].second.calls << "x  " << sorted[i].first << "\n";
       }
     }
-    for (const char* s : {"dav2", "encoders", "corr_volume", "lookups", "scale_updates",
-                          "delta_updates", "upsampling"}) {
-      r.stages.emplace_back(s, times.seconds[s] / opts.repeats);
-    }
+    for (const char* s : models::kForwardStages) r.stages.emplace_back(s, stages[s] / opts.repeats);
     log << h << "x" << w << " (batch " << opts.batch << "): " << std::setprecision(3) << r.seconds
         << " s per forward, " << std::setprecision(1) << r.gflop << " GFLOP, "
         << r.gflop / r.seconds << " GFLOP/s\n";

@@ -2,7 +2,6 @@
 
 #include <torch/torch.h>
 
-#include <chrono>
 #include <iomanip>
 
 #include "data/datasets.h"
@@ -11,16 +10,9 @@
 #include "models/fill.h"
 #include "tools/bench.h"
 #include "train/step.h"
+#include "util/clock.h"
 
 namespace defom::train {
-
-namespace {
-
-double now() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
-
-}  // namespace
 
 TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOptions& opts,
                                      std::ostream& log) {
@@ -52,15 +44,16 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
   r.forward_gflop = eval::count_gflop(
       [&] { model->forward(left, right, opts.iters, opts.scale_iters, /*test_mode=*/false); });
   for (int i = 0; i < opts.warmup; ++i) {
-    const double t0 = now();
+    const double t0 = util::monotonic_seconds();
     step(nullptr);
-    log << "warm-up step " << i + 1 << ": " << std::setprecision(2) << now() - t0 << " s\n"
+    log << "warm-up step " << i + 1 << ": " << std::setprecision(2)
+        << util::monotonic_seconds() - t0 << " s\n"
         << std::flush;
   }
   StepTimes times;
-  const double t0 = now();
+  const double t0 = util::monotonic_seconds();
   for (int i = 0; i < opts.repeats; ++i) step(&times);
-  r.seconds = (now() - t0) / opts.repeats;
+  r.seconds = (util::monotonic_seconds() - t0) / opts.repeats;
   r.forward = times.forward / opts.repeats;
   r.loss = times.loss / opts.repeats;
   r.backward = times.backward / opts.repeats;
@@ -101,13 +94,13 @@ LoaderBenchResult run_loader_benchmark(const Config& cfg, int batches, std::ostr
       << tc.num_workers << " workers, augmentation on\n";
   if (!loader.next()) throw std::runtime_error("--loader: the loader returned no batch");
   LoaderBenchResult r;
-  const double t0 = now();
+  const double t0 = util::monotonic_seconds();
   for (int i = 0; i < batches; ++i) {
     auto b = loader.next();
     if (!b) break;
     r.samples += b->left.size(0);
   }
-  r.seconds = now() - t0;
+  r.seconds = util::monotonic_seconds() - t0;
   log << r.samples << " samples in " << std::setprecision(2) << r.seconds
       << " s: " << std::setprecision(1) << r.samples_per_s() << " samples/s ("
       << std::setprecision(3) << tc.batch_size / std::max(r.samples_per_s(), 1e-9)

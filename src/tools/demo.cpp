@@ -62,8 +62,14 @@ std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real
       o << " n/a | n/a | n/a | n/a |";
       return;
     }
-    o << " " << std::setprecision(3) << v->epe << " | " << std::setprecision(2) << 100 * v->bad[1]
-      << " | " << 100 * v->bad[2] << " | " << 100 * v->bad[3] << " |";
+    o << " " << std::setprecision(3) << v->epe << " |" << std::setprecision(2);
+    for (const double t : {1.0, 2.0, 3.0}) {
+      const auto b = v->bad_at(t);  // the default thresholds hold 1, 2 and 3
+      if (b)
+        o << " " << 100 * *b << " |";
+      else
+        o << " n/a |";
+    }
   };
   for (const auto& r : rows) {
     o << "| " << r.name << " |";
@@ -72,7 +78,10 @@ std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real
       // EPE as the protocol reports it (mean of per-image EPE); rates pooled as "things" does.
       MetricValues v;
       v.epe = r.synthetic->epe.value_or(0);
-      if (r.synthetic->all.pooled) v.bad = r.synthetic->all.pooled->bad;
+      if (r.synthetic->all.pooled) {
+        v.bad_thresholds = r.synthetic->all.pooled->bad_thresholds;
+        v.bad = r.synthetic->all.pooled->bad;
+      }
       synth = v;
     }
     cells(synth);

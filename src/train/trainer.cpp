@@ -217,15 +217,18 @@ void Trainer::save_state(const std::string& path) const {
 }
 
 void Trainer::load_state(const std::string& path) {
-  models::load_state_dict(*model_, io::load_state_dict(path), /*strict=*/true, path);
+  // All or nothing: every part of the file is read and checked before anything of the trainer
+  // changes, so a refused checkpoint leaves weights, optimizer, counters and RNG as they were.
+  const io::StateDict sd = io::load_state_dict(path);
+  models::check_state_dict(*model_, sd, /*strict=*/true, path);
   const auto root = io::load_pickle_file(path);
   auto need = [&](const io::PyValue* v, const std::string& what) -> const io::PyValue& {
     if (!v) throw io::CheckpointError(path + ": not a defom_train checkpoint (no '" + what + "')");
     return *v;
   };
-  step_ = need(root.find("step"), "step").to_int();
-  loader_epoch_ = need(root.find("epoch"), "epoch").to_int();
-  loader_batch_ = need(root.find("batch"), "batch").to_int();
+  const int64_t step = need(root.find("step"), "step").to_int();
+  const int64_t epoch = need(root.find("epoch"), "epoch").to_int();
+  const int64_t batch = need(root.find("batch"), "batch").to_int();
   const auto& optimizer = need(root.find("optimizer"), "optimizer");
   const auto& names = need(optimizer.find("param_names"), "optimizer.param_names");
   const auto params = model_->unique_named_parameters(/*trainable_only=*/true);
@@ -242,6 +245,7 @@ void Trainer::load_state(const std::string& path) {
     }
   }
   const auto& state = need(optimizer.find("state"), "optimizer.state");
+  std::vector<std::pair<size_t, std::unique_ptr<torch::optim::AdamWParamState>>> states;
   for (const auto& [key, entry] : state.dict_items()) {
     const int64_t i = key.to_int();
     if (i < 0 || i >= static_cast<int64_t>(params.size())) {
@@ -259,13 +263,23 @@ void Trainer::load_state(const std::string& path) {
     }
     s->exp_avg(m.to(p.device()).clone());
     s->exp_avg_sq(v.to(p.device()).clone());
-    opt_->state()[state_key(p)] = std::move(s);
+    states.emplace_back(static_cast<size_t>(i), std::move(s));
   }
   if (const auto* rng = root.find("rng_cpu")) {
     auto gen = at::detail::getDefaultCPUGenerator();
     std::lock_guard<std::mutex> lock(gen.mutex());
-    gen.set_state(rng->to_tensor());
+    try {
+      gen.set_state(rng->to_tensor());  // checks the state before taking it
+    } catch (const std::exception& e) {
+      throw io::CheckpointError(path + ": rng_cpu is not a CPU generator state (" + e.what() + ")");
+    }
   }
+  // Checked: from here nothing throws for the file's content.
+  models::load_state_dict(*model_, sd, /*strict=*/true, path);
+  for (auto& [i, s] : states) opt_->state()[state_key(params[i].second)] = std::move(s);
+  step_ = step;
+  loader_epoch_ = epoch;
+  loader_batch_ = batch;
 }
 
 int64_t Trainer::run() {

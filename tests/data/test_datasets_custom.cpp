@@ -197,6 +197,45 @@ TEST(CustomDataset, DepthToDisparityWithFocalLengthBaselineAndScale) {
   }
 }
 
+// data.custom.<name>.calib: the rig from a calibration file, read by the camera's parser, with
+// its doffs (Middlebury: disp = fx * baseline / Z - doffs).
+TEST(CustomDataset, DepthToDisparityThroughACalibrationFile) {
+  TempTree t;
+  pair_images(t, "c", 0);
+  cv::Mat mm(kH, kW, CV_16UC1, cv::Scalar(2000));  // 2 m everywhere
+  t.raw16("c/depth.png", mm);
+  t.text("c/list.txt", "left/0.png right/0.png depth.png\n");
+  // fx 500, cx0 40, cx1 44 (doffs 4), baseline 120 mm.
+  t.text("c/calib.txt",
+         "cam0=[500 0 40; 0 500 30; 0 0 1]\ncam1=[500 0 44; 0 500 30; 0 0 1]\ndoffs=4\n"
+         "baseline=120\nwidth=" +
+             std::to_string(kW) + "\nheight=" + std::to_string(kH) + "\nndisp=64\n");
+  CustomDatasetConfig c;
+  c.list = t.path("c/list.txt");
+  c.disparity = "depth";
+  c.depth_scale = 1000.0;
+  c.calib = t.path("c/calib.txt");
+  const StereoSample s = make_dataset("custom:c", with_custom("c", c))->load(0);
+  EXPECT_FLOAT_EQ(at(s.disp, 5, 5), 500.0f * 0.12f / 2.0f - 4.0f);  // 26 px
+  EXPECT_EQ(at(s.valid, 5, 5), 1.0f);
+  // A raw calibration (no rectified projections) cannot describe a set of rectified images.
+  t.text("c/raw.yml",
+         "%YAML:1.0\nK1: !!opencv-matrix\n  rows: 3\n  cols: 3\n  dt: d\n"
+         "  data: [500, 0, 40, 0, 500, 30, 0, 0, 1]\n"
+         "D1: !!opencv-matrix\n  rows: 1\n  cols: 5\n  dt: d\n  data: [0.1, 0, 0, 0, 0]\n"
+         "K2: !!opencv-matrix\n  rows: 3\n  cols: 3\n  dt: d\n"
+         "  data: [500, 0, 40, 0, 500, 30, 0, 0, 1]\n"
+         "D2: !!opencv-matrix\n  rows: 1\n  cols: 5\n  dt: d\n  data: [0.1, 0, 0, 0, 0]\n"
+         "R: !!opencv-matrix\n  rows: 3\n  cols: 3\n  dt: d\n  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]\n"
+         "T: !!opencv-matrix\n  rows: 3\n  cols: 1\n  dt: d\n  data: [-0.12, 0, 0]\n");
+  c.calib = t.path("c/raw.yml");
+  expect_dataset_error([&] { make_dataset("custom:c", with_custom("c", c)); },
+                       {"custom:c", "raw.yml", "no rectified rig"});
+  c.calib = t.path("c/missing.txt");
+  expect_dataset_error([&] { make_dataset("custom:c", with_custom("c", c)); },
+                       {"custom:c", "missing.txt"});
+}
+
 TEST(CustomDataset, MaskRestrictsValidOrIsAnEvaluationRegion) {
   TempTree t;
   pair_images(t, "m", 0);

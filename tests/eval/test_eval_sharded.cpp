@@ -64,11 +64,8 @@ nlohmann::json without_runtimes(nlohmann::json j) {
   return j;
 }
 
-}  // namespace
-
-TEST(EvalSharded, EveryRankGetsTheSingleProcessNumbers) {
-  defom::testing::TempDir t("eval_shard");
-  const CustomDatasetConfig c = write_set(t);
+// One process evaluating everything against three ranks exchanging records.
+void expect_ranks_equal_single_process(const CustomDatasetConfig& c) {
   auto ds = data::make_custom_dataset("custom:s", c);
   const eval::Protocol protocol = eval::custom_protocol("custom:s", c);
   eval::PredictorOptions po;
@@ -84,6 +81,8 @@ TEST(EvalSharded, EveryRankGetsTheSingleProcessNumbers) {
   const auto want = without_runtimes(single.accumulator.to_json(true));
   ASSERT_EQ(want["images_skipped"], 1) << want.dump(1);
   ASSERT_TRUE(want["regions"].contains("noc")) << want.dump(1);
+  ASSERT_EQ(want["regions"]["all"]["pooled_sums"]["bad_counts"].size(),
+            c.bad_thresholds.empty() ? 5u : c.bad_thresholds.size());
 
   // Three ranks, run one after the other: first each rank's own records, then each rank again
   // with a reducer that adds the others' records (what the all-reduce does).
@@ -121,6 +120,21 @@ TEST(EvalSharded, EveryRankGetsTheSingleProcessNumbers) {
     EXPECT_EQ(untimed(got.accumulator.summary().summary_line()),
               untimed(single.accumulator.summary().summary_line()));
   }
+}
+
+}  // namespace
+
+TEST(EvalSharded, EveryRankGetsTheSingleProcessNumbers) {
+  defom::testing::TempDir t("eval_shard");
+  expect_ranks_equal_single_process(write_set(t));
+}
+
+// The records carry as many Bad-N counts as the protocol reports.
+TEST(EvalSharded, OwnBadThresholdsCrossTheRanks) {
+  defom::testing::TempDir t("eval_shard");
+  CustomDatasetConfig c = write_set(t);
+  c.bad_thresholds = {1, 2.5, 7, 12, 15, 20, 25, 30};
+  expect_ranks_equal_single_process(c);
 }
 
 TEST(EvalSharded, CustomProtocolDefaultsFollowTheSparseFlag) {

@@ -418,6 +418,47 @@ TEST(Output, MarkdownTable) {
   EXPECT_EQ(t.find("nan"), std::string::npos);
 }
 
+TEST(Output, CustomBadThresholdsInValuesJsonAndTable) {
+  defom::CustomDatasetConfig cfg;
+  cfg.bad_thresholds = {1, 5, 10};
+  const Protocol p = custom_protocol("custom:r", cfg);
+  // Errors 0.5 1 3 5 7 12: > 1: 4, > 5: 2, > 10: 1 (a threshold equal to an error never counts).
+  const ImageMetrics m = eval_errors({0.5f, 1, 3, 5, 7, 12}, p);
+  ASSERT_TRUE(m.ok());
+  const MetricValues& v = *m.all.values;
+  EXPECT_EQ(v.bad_thresholds, (std::vector<double>{1, 5, 10}));
+  EXPECT_DOUBLE_EQ(*v.bad_at(1), 4.0 / 6);
+  EXPECT_DOUBLE_EQ(*v.bad_at(5), 2.0 / 6);
+  EXPECT_DOUBLE_EQ(*v.bad_at(10), 1.0 / 6);
+  EXPECT_FALSE(v.bad_at(3).has_value());
+  const auto j = to_json(v);
+  EXPECT_DOUBLE_EQ(j["bad10"].get<double>(), 100.0 / 6);
+  EXPECT_FALSE(j.contains("bad0.5"));
+  EXPECT_EQ(to_json(m.all)["sums"]["bad_counts"]["bad5"], 2);
+  Accumulator acc(p);
+  acc.add(m);
+  EXPECT_EQ(acc.summary().to_json()["protocol"]["bad_thresholds"], nlohmann::json({1, 5, 10}));
+  // A table with a paper set and the custom one: a column per threshold of either, "-" where a
+  // set does not report it.
+  const std::string t = markdown_table({two_images(things_protocol()).summary(), acc.summary()});
+  EXPECT_EQ(
+      t.rfind("| dataset | images | skipped | EPE | Bad0.5 | Bad1 | Bad2 | Bad3 | Bad4 | Bad5 "
+              "| Bad10 | D1 |",
+              0),
+      0u)
+      << t;
+  EXPECT_NE(
+      t.find("| FlyingThings | 2 | 0 | 0.812 | 16.67 | 16.67 | 16.67 | 0.00 | 0.00 | - | - |"),
+      std::string::npos)
+      << t;
+  EXPECT_NE(t.find("| custom:r | 1 | 0 | 4.750 | - | 66.67 | - | - | - | 33.33 | 16.67 |"),
+            std::string::npos)
+      << t;
+  // Sums with other thresholds cannot be added.
+  ErrorSums a = m.all.sums;
+  EXPECT_THROW(a += eval_errors({1}, things_protocol()).all.sums, std::logic_error);
+}
+
 TEST(Output, PythonFloatRepr) {
   EXPECT_EQ(format_python_float(0.1), "0.1");
   EXPECT_EQ(format_python_float(1.0), "1.0");

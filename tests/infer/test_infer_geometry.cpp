@@ -52,12 +52,15 @@ class InferGeometry : public ::testing::Test {
 TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
   InferOptions o;
   o.out = dir_.file("out/d.pfm");
-  o.calib = dir_.file("calib.txt");
   o.depth = {dir_.file("out/z.pfm"), dir_.file("out/z.png")};
   o.cloud = dir_.file("out/c.ply");
   o.cloud_preview = dir_.file("out/top.png");
-  o.confidence = true;
-  o.max_depth = 2.0;  // cuts part of the depths (d > 2.8 px kept): checked below
+  // The geometry as a config's camera: section gives it (defom_infer's flags set the same keys).
+  defom::CameraConfig camera;
+  camera.calib = dir_.file("calib.txt");
+  camera.confidence = true;
+  camera.max_depth = 2.0;  // cuts part of the depths (d > 2.8 px kept): checked below
+  set_camera(o, camera);
   o.save_rectified = dir_.file("rect");
   std::ostringstream log;
   const auto pairs = expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));

@@ -97,6 +97,30 @@ TEST(ConfigCustom, LayersMergeKeyByKeyAndOverridesSetOneKey) {
   EXPECT_EQ(c.data.custom.at("extra").list, "x.txt");
 }
 
+TEST(ConfigCustom, BadThresholdsListLoadsPrintsAndIsChecked) {
+  defom::testing::TempDir d("cfg_custom");
+  const std::string f = write(d, "t.yaml",
+                              "data:\n  custom:\n    r:\n      list: a.txt\n"
+                              "      bad_thresholds: [1, 5, 10]\n");
+  const Config c = defom::load_config({f});
+  EXPECT_EQ(c.data.custom.at("r").bad_thresholds, (std::vector<double>{1, 5, 10}));
+  EXPECT_CONTAINS(defom::to_yaml(c), "bad_thresholds: [1.0, 5.0, 10.0]");
+  // Printed and read back: the same config; an override replaces the list.
+  const std::string back = write(d, "back.yaml", defom::to_yaml(c));
+  EXPECT_EQ(defom::load_config({back}), c);
+  const Config o = defom::load_config({f}, {"data.custom.r.bad_thresholds=[2, 4]"});
+  EXPECT_EQ(o.data.custom.at("r").bad_thresholds, (std::vector<double>{2, 4}));
+  // Not a list, not increasing, negative: the key and what is wrong.
+  std::string e = error_of([&] { defom::load_config({f}, {"data.custom.r.bad_thresholds=3"}); });
+  EXPECT_CONTAINS(e, "'data.custom.r.bad_thresholds'");
+  EXPECT_CONTAINS(e, "a list of numbers");
+  e = error_of([&] { defom::load_config({f}, {"data.custom.r.bad_thresholds=[3, 1]"}); });
+  EXPECT_CONTAINS(e, "data.custom.r.bad_thresholds = [3.0, 1.0]");
+  EXPECT_CONTAINS(e, "must be increasing");
+  e = error_of([&] { defom::load_config({f}, {"data.custom.r.bad_thresholds=[-1, 1]"}); });
+  EXPECT_CONTAINS(e, "finite numbers >= 0");
+}
+
 TEST(ConfigCustom, ErrorsNameTheKeyFileAndLine) {
   defom::testing::TempDir d("cfg_custom");
   // Unknown key in an entry: file:line and the nearest key.
@@ -127,6 +151,18 @@ TEST(ConfigCustom, ErrorsNameTheKeyFileAndLine) {
   EXPECT_CONTAINS(e, "data.custom.r.fx = 0.0 (set at " + inval + ":7): must be > 0");
   EXPECT_CONTAINS(e, "data.custom.r.baseline");
   EXPECT_CONTAINS(e, "data.custom.r.mask_use = sometimes");
+  // A calibration file instead of fx + baseline, for depth ground truth only.
+  e = error_of([&] {
+    defom::load_config({}, {"data.custom.r={list: a.txt, disparity: depth, calib: c.txt, fx: 5}"});
+  });
+  EXPECT_CONTAINS(e, "data.custom.r.calib = c.txt");
+  EXPECT_CONTAINS(e, "not both");
+  e = error_of([&] { defom::load_config({}, {"data.custom.r={list: a.txt, calib: c.txt}"}); });
+  EXPECT_CONTAINS(e, "disparity: depth only");
+  EXPECT_EQ(defom::load_config({}, {"data.custom.r={list: a.txt, disparity: depth, calib: c.txt}"})
+                .data.custom.at("r")
+                .calib,
+            "c.txt");
   e = error_of([&] { defom::load_config({}, {"data.custom.r.left=x/*.png"}); });
   EXPECT_CONTAINS(e, "data.custom.r.right");
 

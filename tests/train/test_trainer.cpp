@@ -4,8 +4,11 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 
 #include "data/dataset.h"
+#include "io/checkpoint.h"
 #include "models/weights.h"
 #include "train/train_test_util.h"
 #include "train/trainer.h"
@@ -261,6 +264,53 @@ TEST(Trainer, AnExistingRunIsNotOverwritten) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("--resume"), std::string::npos) << e.what();
   }
+  fs::remove_all(dir);
+}
+
+// A resume point whose optimizer state does not fit is refused as a whole: the weights, the
+// optimizer and the step stay as they were (the weights used to be copied before the optimizer
+// state was checked).
+TEST(Trainer, ARefusedResumePointChangesNothing) {
+  const auto dir = temp_dir("refused_resume");
+  auto ds = std::make_shared<ShiftDataset>(4, 80, 112);
+  std::ostringstream log;
+  auto cfg = tiny_config(dir, "run");
+  cfg.train.num_steps = 2;
+  train::Trainer(cfg, options(ds, &log)).run();
+  const std::string good = dir + "/checkpoints/run/latest.pth";
+
+  // The same file with the last parameter's exp_avg one element short.
+  std::ifstream in(good, std::ios::binary);
+  const std::vector<char> bytes((std::istreambuf_iterator<char>(in)), {});
+  auto root = torch::pickle_load(bytes).toGenericDict();
+  auto state = root.at("optimizer").toGenericDict().at("state").toGenericDict();
+  ASSERT_GT(state.size(), 1u);
+  int64_t last = -1;
+  for (const auto& e : state) last = std::max(last, e.key().toInt());
+  auto entry = state.at(last).toGenericDict();
+  const auto m = entry.at("exp_avg").toTensor().flatten();
+  entry.insert_or_assign("exp_avg", m.slice(0, 0, m.numel() - 1).clone());
+  const std::string bad = dir + "/bad.pth";
+  io::save_pickle(bad, root);
+
+  auto fresh = cfg;
+  fresh.train.name = "fresh";
+  train::Trainer t(fresh, options(ds, &log));
+  io::StateDict before;  // copies: state_dict shares the model's storage
+  for (const auto& [k, v] : models::state_dict(*t.model())) before.emplace_back(k, v.clone());
+  try {
+    t.load_state(bad);
+    FAIL() << "expected a CheckpointError";
+  } catch (const io::CheckpointError& e) {
+    EXPECT_NE(std::string(e.what()).find("has the wrong shape"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find(bad), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(t.step(), 0);
+  EXPECT_EQ(squared_difference(before, models::state_dict(*t.model())), 0.0);
+  // The intact file loads: the weights and the step change.
+  t.load_state(good);
+  EXPECT_EQ(t.step(), 2);
+  EXPECT_GT(squared_difference(before, models::state_dict(*t.model())), 0.0);
   fs::remove_all(dir);
 }
 

@@ -1,0 +1,214 @@
+// SyncBatchNorm (src/models/sync_batchnorm.h) over two ranks joined by Gloo in one process:
+// the statistics, gradients and running statistics of the global batch, ranks with different
+// batch sizes, plain BatchNorm2d without a group, and the BatchNorm-training golden step.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <string>
+#include <vector>
+
+#include "golden.h"
+#include "models/defom_stereo.h"
+#include "models/fill.h"
+#include "models/sync_batchnorm.h"
+#include "test_util.h"
+#include "train/distributed.h"
+#include "train/distributed_test_util.h"
+#include "train/schedule.h"
+#include "train/step.h"
+#include "train/train_test_util.h"
+
+using namespace defom;
+using defom::testing::run_two_ranks;
+
+TEST(SyncBatchNorm, TwoRanksWithUnequalBatchesEqualOneBatchNormOverAll) {
+  // torch.nn.SyncBatchNorm's contract: ranks holding 1 and 2 samples of a batch of 3 normalise,
+  // back-propagate and update running statistics as one BatchNorm2d over the 3 samples.
+  torch::manual_seed(3);
+  const auto x = torch::randn({3, 4, 5, 6}) * 2 + 0.7;
+  const auto gy = torch::randn({3, 4, 5, 6});  // dLoss/dy of a loss summed over the samples
+  const auto w = 1 + 0.3 * torch::randn({4}), b = 0.2 * torch::randn({4});
+  torch::nn::BatchNorm2d ref(4);
+  {
+    torch::NoGradGuard ng;
+    ref->weight.copy_(w);
+    ref->bias.copy_(b);
+  }
+  auto xr = x.clone().requires_grad_();
+  const auto yr = ref->forward(xr);
+  (yr * gy).sum().backward();
+
+  const int64_t split[3] = {0, 1, 3};
+  std::vector<torch::Tensor> y(2), gx(2), gw(2), gb(2), rm(2), rv(2), nb(2);
+  const auto errors = run_two_ranks([&](int rank, train::Distributed& d) {
+    models::SyncBatchNorm2d bn(4);
+    {
+      torch::NoGradGuard ng;
+      bn->weight.copy_(w);
+      bn->bias.copy_(b);
+    }
+    bn->group = d.batch_norm_group();
+    auto xi = x.slice(0, split[rank], split[rank + 1]).clone().requires_grad_();
+    y[rank] = bn->forward(xi);
+    (y[rank] * gy.slice(0, split[rank], split[rank + 1])).sum().backward();
+    gx[rank] = xi.grad();
+    gw[rank] = bn->weight.grad();
+    gb[rank] = bn->bias.grad();
+    rm[rank] = bn->running_mean.clone();
+    rv[rank] = bn->running_var.clone();
+    nb[rank] = bn->num_batches_tracked.clone();
+  });
+  ASSERT_EQ(errors[0], "");
+  ASSERT_EQ(errors[1], "");
+  using defom::testing::rel_error;
+  const double ey = rel_error(torch::cat({y[0], y[1]}), yr);
+  const double egx = rel_error(torch::cat({gx[0], gx[1]}), xr.grad());
+  // Weight and bias get each rank's terms; DDP's averaging of a summed loss makes them whole.
+  const double egw = rel_error(gw[0] + gw[1], ref->weight.grad());
+  const double egb = rel_error(gb[0] + gb[1], ref->bias.grad());
+  std::cerr << "output " << ey << ", input grad " << egx << ", weight grad " << egw
+            << ", bias grad " << egb << "\n";
+  // Measured ~1e-7 (float32 rounding); a missing all-reduce anywhere gives O(1) differences.
+  EXPECT_LT(ey, 2e-6);
+  EXPECT_LT(egx, 2e-6);
+  EXPECT_LT(egw, 2e-6);
+  EXPECT_LT(egb, 2e-6);
+  for (int r = 0; r < 2; ++r) {
+    // Running statistics from the global mean and unbiased global variance, on every rank.
+    EXPECT_LT(rel_error(rm[r], ref->running_mean), 1e-6) << "rank " << r;
+    EXPECT_LT(rel_error(rv[r], ref->running_var), 1e-6) << "rank " << r;
+    EXPECT_EQ(nb[r].item<int64_t>(), 1);
+  }
+}
+
+TEST(SyncBatchNorm, WithoutAGroupOrInEvalModeItIsBatchNorm2d) {
+  torch::manual_seed(4);
+  const auto x = torch::randn({2, 3, 4, 5});
+  torch::nn::BatchNorm2d ref(3);
+  models::SyncBatchNorm2d bn(3);
+  EXPECT_TRUE(torch::equal(bn->forward(x), ref->forward(x)));
+  EXPECT_TRUE(torch::equal(bn->running_var, ref->running_var));
+  bn->eval();
+  ref->eval();
+  EXPECT_TRUE(torch::equal(bn->forward(x), ref->forward(x)));
+  // The state-dict keys are BatchNorm2d's.
+  std::vector<std::string> a, b;
+  for (const auto& p : bn->named_parameters()) a.push_back(p.key());
+  for (const auto& p : bn->named_buffers()) a.push_back(p.key());
+  for (const auto& p : ref->named_parameters()) b.push_back(p.key());
+  for (const auto& p : ref->named_buffers()) b.push_back(p.key());
+  EXPECT_EQ(a, b);
+}
+
+TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
+  // The BatchNorm-training golden step (../shared/golden/train_step_vits_bn): two
+  // ranks with one sample each (SyncBatchNorm + gradient averaging) against one process with the
+  // batch of two. The golden valid masks hold different pixel counts per sample, which makes
+  // DDP's mean of per-rank losses differ from the global mean (in the reference too); the
+  // comparison uses a dense mask so both ranks average over as many pixels.
+  DEFOM_REQUIRE_GOLDEN();
+  auto j = defom::testing::golden_json("train_step_vits_bn.json");
+  auto g = defom::testing::golden_tensors("train_step_vits_bn.pt");
+  const ModelConfig cfg = defom::testing::golden_model_config(j);  // drop path 0
+  const int iters = j.at("iters"), scale_iters = j.at("scale_iters");
+  const double max_lr = j.at("optimizer").at("max_lr"), wd = j.at("optimizer").at("weight_decay");
+  train::OneCycleSchedule sched(max_lr, j.at("schedule").at("total_steps"),
+                                j.at("schedule").at("pct_start"));
+  const auto valid = torch::ones_like(g["valid"]);
+  // One step: from the second step on, AdamW has turned gradient elements that are ~0 (among
+  // them every conv bias before a BatchNorm, whose true gradient is 0) into lr-sized steps of
+  // either sign, and gradients of convolutions behind a normalisation then differ by up to 2e-3
+  // between two single-process runs with 1 and 2 threads: no longer a test of SyncBatchNorm.
+  const int kSteps = 1;
+  struct Result {
+    std::vector<double> loss, grad_norm;
+    std::map<std::string, torch::Tensor> grads, state;
+  };
+  // One process's run on samples [lo, hi) of the batch; `d` null for the single process, which
+  // runs the same SyncBatchNorm computation over a group of itself. (Not ATen's batch_norm: its
+  // rounding differs from ours by ~1e-7, layer by layer the two agree to 2e-7 forward and
+  // backward, but in this step one output of cnet.layer3.1.norm1 sits 5e-7 from ReLU's kink and
+  // any 1-ulp change upstream flips it, moving cnet.layer3.1.conv1.weight's gradient by 3.6e-2.)
+  auto train = [&](int64_t lo, int64_t hi, train::Distributed* d) {
+    Result r;
+    models::DEFOMStereo model(cfg);
+    models::fill_deterministic(*model);
+    model->train();
+    if (d)
+      model->set_batch_norm_group(d->batch_norm_group());
+    else
+      model->set_batch_norm_group(std::make_shared<models::LocalBatchNormGroup>());
+    auto opt = train::make_adamw(model, max_lr, wd);
+    train::GradientHook hook;
+    if (d) hook = [d](const std::vector<torch::Tensor>& ps) { d->average_gradients(ps); };
+    for (int step = 0; step < kSteps; ++step) {
+      auto st = train::train_step(model, *opt, g["input.left"].slice(0, lo, hi),
+                                  g["input.right"].slice(0, lo, hi), g["gt"].slice(0, lo, hi),
+                                  valid.slice(0, lo, hi), iters, scale_iters, sched.lr(step),
+                                  j.at("clip_grad_norm"), hook);
+      r.loss.push_back(d ? d->average({st.loss})[0] : st.loss);
+      r.grad_norm.push_back(st.grad_norm);
+    }
+    for (const auto& p : model->named_parameters())
+      if (p.value().grad().defined()) r.grads[p.key()] = p.value().grad().clone();
+    for (const auto& p : model->named_parameters()) r.state[p.key()] = p.value().detach().clone();
+    for (const auto& b : model->named_buffers()) r.state[b.key()] = b.value().clone();
+    return r;
+  };
+  const Result single = train(0, 2, nullptr);
+  std::vector<Result> ranks(2);
+  const auto errors = run_two_ranks(
+      [&](int rank, train::Distributed& d) { ranks[rank] = train(rank, rank + 1, &d); });
+  ASSERT_EQ(errors[0], "");
+  ASSERT_EQ(errors[1], "");
+  // The weights before training (the FILL.md rule), for the update's size.
+  models::DEFOMStereo init(cfg);
+  models::fill_deterministic(*init);
+  std::map<std::string, torch::Tensor> before;
+  for (const auto& p : init->named_parameters()) before[p.key()] = p.value();
+  for (int r = 0; r < 2; ++r) {
+    for (int step = 0; step < kSteps; ++step) {
+      // Measured: <= 5e-7 relative (the order of float sums).
+      EXPECT_NEAR(ranks[r].loss[step], single.loss[step], 3e-6 * single.loss[step])
+          << "rank " << r << " step " << step;
+      EXPECT_NEAR(ranks[r].grad_norm[step], single.grad_norm[step], 3e-6 * single.grad_norm[step])
+          << "rank " << r << " step " << step;
+    }
+    double worst_grad = 0, worst_stat = 0, diff2 = 0, update2 = 0;
+    std::string worst_grad_key, worst_stat_key;
+    for (const auto& [k, gs] : single.grads) {
+      ASSERT_TRUE(ranks[r].grads.count(k)) << k;
+      const double e = defom::testing::rel_error(ranks[r].grads.at(k), gs);
+      if (e > worst_grad) worst_grad = e, worst_grad_key = k;
+    }
+    for (const auto& [k, v] : single.state) {
+      const auto& w = ranks[r].state.at(k);
+      if (!v.is_floating_point()) {
+        EXPECT_TRUE(torch::equal(w, v)) << k;  // num_batches_tracked
+        continue;
+      }
+      if (before.count(k)) {
+        const auto u = (v - before.at(k)).to(torch::kFloat64);
+        diff2 += (w - v).to(torch::kFloat64).pow(2).sum().item<double>();
+        update2 += u.pow(2).sum().item<double>();
+      } else if (k.find("running_") != std::string::npos) {
+        const double e = defom::testing::rel_error(w, v);
+        if (e > worst_stat) worst_stat = e, worst_stat_key = k;
+      }
+    }
+    const double upd = std::sqrt(diff2 / update2);
+    std::cerr << "rank " << r << ": clipped gradients " << worst_grad << " (" << worst_grad_key
+              << "), running statistics " << worst_stat << " (" << worst_stat_key
+              << "), weights |difference| / |update| " << upd << "\n";
+    // Measured: clipped gradients <= 2.2e-3 of their largest element (cnet.layer1.0.conv1.weight:
+    // convolutions behind a chain of BatchNorms amplify the batch-1 vs batch-2 summation order
+    // of every other layer), running statistics 1.6e-7, weights 7.7e-3 of the update. Skipping
+    // the backward all-reduce or the forward statistics' one moves them by O(1). On an AVX2-only
+    // host (other oneDNN kernels) the gradients were measured at up to 1.44e-2
+    // (depth_feat.scratch.refinenet2.resConfUnit1.conv1.weight): bound 5e-2 there.
+    EXPECT_GT(update2, 0.0);
+    EXPECT_LT(worst_grad, defom::testing::avx512_host() ? 5e-3 : 5e-2) << worst_grad_key;
+    EXPECT_LT(worst_stat, 1e-6) << worst_stat_key;
+    EXPECT_LT(upd, 1.5e-2);
+  }
+}
