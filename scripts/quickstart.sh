@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's first command: set-up, build, then the embedded default end to end:
 #   1. defom_synth   a synthetic stereo set with exact ground truth (datasets/Synthetic)
-#   2. defom_train   configs/quickstart.yaml: the paper's baseline variant, ~10 minutes on 2 cores
+#   2. defom_train   configs/quickstart.yaml: the paper's baseline variant, ~10-40 minutes on 2 cores
 #   3. defom_demo    untrained vs trained on the synthetic TEST split and on opencv-doc's Aloe pair
 #                    (quarter resolution) beside OpenCV's StereoSGBM; PNGs in results/quickstart/
 #   4. defom_eval    both checkpoints on the synthetic TEST split: the table's numbers again

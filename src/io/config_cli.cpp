@@ -10,11 +10,12 @@ void add_config_options(CLI::App& app, ConfigOptions& opts) {
   // The validators' own descriptions would repeat the type names in the help ("FILE:FILE").
   CLI::Validator existing_file = CLI::ExistingFile;
   existing_file.description("");
-  app.add_option("-c,--config", opts.config_files,
-                 "YAML configuration file (sections model, train, eval, data). Repeatable: the "
-                 "files are layered in the order given over the built-in defaults, each one "
-                 "overriding the keys it sets (e.g. --config configs/sceneflow.yaml --config "
-                 "my_paths.yaml). A file may start with 'include: base.yaml'.")
+  app.add_option(
+         "-c,--config", opts.config_files,
+         "YAML configuration file (sections model, train, eval, data, camera). Repeatable: the "
+         "files are layered in the order given over the built-in defaults, each one "
+         "overriding the keys it sets (e.g. --config configs/sceneflow.yaml --config "
+         "my_paths.yaml). A file may start with 'include: base.yaml'.")
       ->type_name("FILE")
       ->check(existing_file)
       ->allow_extra_args(false)
