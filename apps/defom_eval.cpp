@@ -132,7 +132,6 @@ int main(int argc, char** argv) {
       wopts.time_forward = ropts.time_forward;
       wopts.time_warmup = ropts.time_warmup;
       wopts.evaluate = ropts.evaluate;
-      wopts.evaluate.lr_tau = defom::load_config({}, wopts.overrides).camera.lr_tau;
       wopts.json_out = ropts.json_out;
       wopts.table_out = table_out.empty() ? sopts.out_dir : table_out;  // --out: the table
       const auto doc = defom::eval::run_sweep(wopts, std::cout);
@@ -141,7 +140,6 @@ int main(int argc, char** argv) {
 
     auto cfg = defom::resolve_config(config_opts);
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
-    ropts.evaluate.lr_tau = cfg.camera.lr_tau;
     const std::string mres =
         defom::eval::parse_middlebury_res(res.empty() ? cfg.eval.middlebury_res : res);
     const auto names = datasets.empty() ? cfg.eval.datasets : datasets;

@@ -49,6 +49,7 @@ nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
     log << " (" << protocol.valid_rule() << ")\n";
     doc["dataset_order"].push_back(protocol_name);
     auto opts_ds = opts.evaluate;
+    opts_ds.lr_tau = cfg.camera.lr_tau;  // the config's (defom_eval --lr-tau sets camera.lr_tau)
     if (!opts_ds.save_dir.empty()) {
       // custom:<name> -> folder custom_<name>
       std::string folder = protocol_name;
