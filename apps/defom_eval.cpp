@@ -42,8 +42,9 @@ int main(int argc, char** argv) {
   app.add_option("--scale-iters", scale_iters,
                  "scale-update iterations (default eval.scale_iters)");
   app.add_option("--save-dir", ropts.evaluate.save_dir,
-                 "write colourised disparity, error map and PFM per image (--dav2-affine: the "
-                 "raw and the aligned depth as PFM)");
+                 "write colourised disparity, error map and PFM per image, and metric depth where "
+                 "the sample has a calibration file (--dav2-affine: the raw and the aligned "
+                 "depth as PFM)");
   app.add_option("--json", ropts.json_out, "write all numbers to this JSON file");
   app.add_flag("--indetail", ropts.evaluate.indetail,
                "Middlebury: occluded / non-occluded / textureless regions");

@@ -69,7 +69,7 @@ int main(int argc, char** argv) {
       throw std::invalid_argument("--left and --right are required");
     defom::models::configure_runtime(threads);
     iopts.write_png = !no_png;
-    defom::eval::set_camera(iopts, cfg.camera);
+    iopts.camera = cfg.camera;
     auto pairs = defom::eval::expand_pairs(left, right);
     defom::eval::Predictor predictor(cfg.model, popts);
     std::cerr << "defom_infer: " << cfg.model.dinov2_encoder << " model, "

@@ -51,6 +51,10 @@ int main(int argc, char** argv) {
                  "dataset, data.custom.<name>.list; the same scenes, final pass)")
       ->capture_default_str()
       ->check(CLI::IsMember({"sceneflow", "list"}));
+  app.add_flag("--rig", o.rig,
+               "also write the TEST pairs as a raw calibrated camera takes them: <out>/rig/ "
+               "(rig.yml, raw/{left,right}/<k>.png, disparity/ and depth/<k>.pfm of the "
+               "rectified left view), for defom_infer --calib");
   CLI11_PARSE(app, argc, argv);
   try {
     int h = 0, w = 0;

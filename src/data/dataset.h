@@ -8,6 +8,8 @@
 #include <string>
 #include <vector>
 
+#include "geometry/calib.h"
+
 namespace defom::data {
 
 // A dataset problem found while listing or decoding (message names the dataset and the path).
@@ -40,8 +42,11 @@ struct SampleFiles {
   std::string left, right;
   std::string disp;        // left-view ground truth (empty if none)
   std::string disp_right;  // right-view ground truth, when the dataset has it (enables L/R swap)
-  std::string mask;  // extra mask file where the dataset gives one (e.g. Middlebury mask0nocc.png,
-                     // Sintel occlusions), empty otherwise
+  std::string calib;  // the sample's calibration file where the dataset ships one (Middlebury /
+                      // ETH3D calib.txt, KITTI calib_cam_to_cam / calib), or a custom set's
+                      // calib; read by the camera's parser (geometry/calib.h) in load_sample
+  std::string mask;   // extra mask file where the dataset gives one (e.g. Middlebury mask0nocc.png,
+                      // Sintel occlusions), empty otherwise
   DispEncoding encoding = DispEncoding::None;
   // Added by the readers (datasets.h):
   std::string meta;     // metadata the decoder needs: Falling Things _camera_settings.json (fx),
@@ -65,6 +70,10 @@ struct StereoSample {
   cv::Mat valid;       // CV_32FC1 0/1, same size as disp
   cv::Mat disp_right;  // empty unless SampleFiles::disp_right is set
   cv::Mat mask;        // the raw extra mask (CV_32FC1 of the file's values), empty if none
+  // The rectified rig of SampleFiles::calib (fx, cx0, cx1, baseline: depth = fx * B / (d +
+  // doffs)); fx == 0 when the sample has no calibration file.
+  geom::RectifiedIntrinsics rig;
+  bool has_rig() const { return rig.fx > 0; }
   SampleFiles files;
 };
 

@@ -149,6 +149,7 @@ std::unique_ptr<StereoDataset> make_custom_dataset(const std::string& name,
     if (enc == DispEncoding::Depth) {
       s.depth_to_disp = fx * baseline * cfg.depth_scale;
       s.depth_doffs = doffs;
+      s.calib = cfg.calib;  // the sample's rig too (metric depth of predictions)
     }
     s.valid_mask_nonzero = !s.mask.empty() && cfg.mask_use == "valid";
   }

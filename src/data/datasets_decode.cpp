@@ -322,6 +322,28 @@ void check_size(const SampleFiles& f, const cv::Mat& ref, const std::string& ref
   }
 }
 
+// The rectified rig of the sample's calibration file, read by the camera's parser
+// (geometry/calib.h); where the file gives an image size it must be the images'.
+geom::RectifiedIntrinsics sample_rig(const SampleFiles& f, const cv::Mat& left) {
+  const std::string ds = dataset_of(f);
+  geom::StereoCalibration c;
+  try {
+    c = geom::load_calibration(f.calib);
+  } catch (const geom::CalibError& e) {
+    fail(ds, e.what());  // names the file and the key
+  } catch (const cv::Exception& e) {
+    fail(ds, f.calib + ": " + e.what());
+  }
+  const geom::RectifiedIntrinsics& r = c.rectified;
+  if (!(r.fx > 0) || !(r.baseline_m > 0))
+    fail(ds, f.calib + ": not the calibration of a rectified pair (no rectified projections)");
+  if (!r.size.empty() && r.size != left.size()) {
+    fail(ds, f.calib + ": calibrated for " + std::to_string(r.size.width) + "x" +
+                 std::to_string(r.size.height) + " images but " + f.left + " is " + size_str(left));
+  }
+  return r;
+}
+
 }  // namespace
 
 // ---- .npy ------------------------------------------------------------------------------------
@@ -492,6 +514,7 @@ StereoSample load_sample(const SampleFiles& f) {
     fail(ds, e.what());
   }
   check_size(f, s.left, f.left, s.right, f.right);
+  if (!f.calib.empty()) s.rig = sample_rig(f, s.left);
   if (!f.disp.empty()) {
     if (f.encoding == DispEncoding::None) fail(ds, f.disp + ": no disparity encoding given");
     s.disp = decode_disparity(f.disp, f.encoding, f, &s.valid);

@@ -156,6 +156,9 @@ std::unique_ptr<StereoDataset> make_kitti(const std::string& root, int year, Spl
   const std::string l_dir = year == 2012 ? "colored_0" : "image_2";
   const std::string r_dir = year == 2012 ? "colored_1" : "image_3";
   const std::string gt_dir = year == 2012 ? "disp_occ" : "disp_occ_0";
+  // The calibration download (data_scene_flow_calib / data_stereo_flow_calib) unpacks beside the
+  // images: one file per frame, cameras 2 and 3 (the colour pair) rectified.
+  const std::string calib_dir = year == 2012 ? "calib" : "calib_cam_to_cam";
   const std::string set = split == Split::Train ? "training" : "testing";
   Lister l(name, root);
   l.require_root();
@@ -166,6 +169,10 @@ std::unique_ptr<StereoDataset> make_kitti(const std::string& root, int year, Spl
     s.left = left;
     s.right = join(join(base, r_dir), frame);
     l.require("right image", left, s.right);
+    const std::string calib =
+        join(join(base, calib_dir),
+             frame.substr(0, frame.size() - std::string("_10.png").size()) + ".txt");
+    if (is_file(calib)) s.calib = calib;
     if (split == Split::Train) {
       s.disp = join(join(base, gt_dir), frame);
       l.require("ground truth", left, s.disp);
@@ -228,6 +235,7 @@ std::unique_ptr<StereoDataset> make_middlebury_eval3(
     s.left = left;
     s.right = join(dir, "im1.png");
     l.require("right image", left, s.right);
+    if (is_file(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
     if (split == Split::Train) {
       s.disp = join(dir, "disp0GT.pfm");
       s.mask = join(dir, "mask0nocc.png");
@@ -309,6 +317,7 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
       s.right = pr.second;
       s.disp = disp;
       if (is_file(disp1)) s.disp_right = disp1;
+      if (is_file(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
       s.encoding = DispEncoding::Pfm;
       l.add(std::move(s));
     }
@@ -333,6 +342,7 @@ std::unique_ptr<StereoDataset> make_eth3d(const std::string& root, Split split) 
     s.left = left;
     s.right = join(dir, "im1.png");
     l.require("right image", left, s.right);
+    if (is_file(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
     if (split == Split::Train) {
       s.disp = join(join(gt_base, scene), "disp0GT.pfm");
       l.require("ground truth", left, s.disp);

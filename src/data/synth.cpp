@@ -81,6 +81,7 @@ nlohmann::json marker_json(const SynthOptions& opts, const SynthCounts& n, bool 
   j["final_pass"] = opts.final_pass;
   j["integer_disparity"] = opts.integer_disparity;
   j["layout"] = opts.layout;
+  j["rig"] = opts.rig;
   j["min_objects"] = opts.min_objects;
   j["max_objects"] = opts.max_objects;
   j["frames_per_sequence"] = opts.frames_per_sequence;
@@ -272,8 +273,8 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
                                 "' (expected sceneflow or list)");
   const bool list = opts.layout == "list";
   const std::vector<std::string> subs =
-      list ? std::vector<std::string>{"train", "test", "train.txt", "test.txt"}
-           : std::vector<std::string>{"FlyingThings3D", "Monkaa", "Driving"};
+      list ? std::vector<std::string>{"train", "test", "train.txt", "test.txt", "rig"}
+           : std::vector<std::string>{"FlyingThings3D", "Monkaa", "Driving", "rig"};
   std::error_code ec;
   bool existing = false;
   for (const std::string& sub : subs) existing = existing || fs::exists(out / sub, ec);
@@ -413,6 +414,8 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
     util::write_file_atomic((out / "test.txt").string(), test);
   }
 
+  const std::size_t rig_files = opts.rig ? write_synthetic_rig(opts, progress) : 0;
+
   util::write_file_atomic(marker.string(), marker_json(opts, counts, true).dump(2) + "\n");
   SynthReport r;
   r.out = opts.out;
@@ -421,7 +424,7 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   r.driving = counts.driving;
   r.things_test = counts.things_test;
   r.textures = static_cast<int>(photos.size());
-  r.files = pairs.size() * (list ? 3 : opts.final_pass ? 6 : 4);
+  r.files = pairs.size() * (list ? 3 : opts.final_pass ? 6 : 4) + rig_files;
   r.min_disp = pairs.empty() ? 0.0f : dmin;
   r.max_disp = pairs.empty() ? 0.0f : dmax;
   r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

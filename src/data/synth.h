@@ -92,6 +92,9 @@ struct SynthOptions {
   // Train pairs are those of FlyingThings3D TRAIN, Monkaa and Driving in that order, test pairs
   // those of FlyingThings3D TEST, so `test` equals make_sceneflow(out, "final", Split::Test).
   std::string layout = "sceneflow";
+  // Also the TEST pairs as a raw calibrated camera takes them, for the camera tools
+  // (write_synthetic_rig below): <out>/rig/.
+  bool rig = false;
 };
 
 struct SynthReport {
@@ -147,6 +150,17 @@ SynthScene render_synthetic_scene(const SynthOptions& opts, SynthPart part, int 
 // almost uniform are skipped), sorted by file name. Empty when `dir` is "" or not a folder.
 // Decoded by `threads` threads (<= 0: all cores); the result does not depend on it.
 std::vector<cv::Mat> load_synthetic_textures(const std::string& dir, int threads = 2);
+
+// The TEST pairs of the output as the raw images of a calibrated camera
+// (geom::example_raw_rig at the set's size): each rendered pair is taken as the rig's rectified
+// view (stereoRectify, alpha 0) and mapped back through the inverse rectification. Writes
+//   <out>/rig/rig.yml                 the raw calibration (OpenCV FileStorage: K1 D1 K2 D2 R T, m)
+//   <out>/rig/raw/{left,right}/<k>.png the raw, distorted pair (0 where a ray leaves the view)
+//   <out>/rig/disparity/<k>.pfm       ground truth in the rectified left view
+//   <out>/rig/depth/<k>.pfm           its depth fx * B / d (metres)
+// k = 000000.. in TEST order; the pairs are read back from the files just written (final pass,
+// clean when final_pass is off). Returns the number of files written.
+std::size_t write_synthetic_rig(const SynthOptions& opts, std::ostream* progress = nullptr);
 
 // Generates the whole tree (layout above). Progress lines go to `progress` when not null. Throws
 // std::invalid_argument for invalid options, std::runtime_error for I/O problems or an existing

@@ -11,6 +11,7 @@
 #include "eval/submission.h"
 #include "eval/visualize.h"
 #include "geometry/confidence.h"
+#include "geometry/depth.h"
 #include "io/formats.h"
 
 namespace defom::eval {
@@ -308,6 +309,13 @@ EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDa
         eo.abs_thresh = protocol.bad_threshold;
         eo.rel_thresh = protocol.name == "kitti" ? 0.05 : 0.0;
         write_error_png(stem + "_error.png", pred, s.disp, valid, {}, eo);
+        if (s.has_rig()) {
+          // The sample's own calibration file (Middlebury/ETH3D calib.txt, KITTI calib): the
+          // prediction as metric depth, Z = fx * B / (d + doffs).
+          const cv::Mat depth = geom::depth_from_disparity(pred, s.rig);
+          io::write_pfm(stem + "_depth.pfm", depth);
+          write_depth_png_color(stem + "_depth.png", depth);
+        }
       }
     } catch (const std::exception& e) {
       if (opts.stop_on_error) throw;

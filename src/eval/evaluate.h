@@ -76,7 +76,9 @@ std::string confidence_markdown_table(const std::vector<std::string>& names,
                                       const std::vector<ConfidenceSummary>& summaries);
 
 // Files written with save_dir, per sample i: <save_dir>/<sample_stem>_disp.pfm (the prediction),
-// _disp.png (colourised, the GT's 99th percentile as range) and _error.png (KITTI devkit colours).
+// _disp.png (colourised, the GT's 99th percentile as range) and _error.png (KITTI devkit colours);
+// for samples with a calibration file (StereoSample::rig) also _depth.pfm (metres, inf invalid)
+// and _depth.png (colourised with a legend).
 EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDataset& dataset,
                                 const Protocol& protocol, const EvaluateOptions& opts);
 

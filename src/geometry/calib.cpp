@@ -1,11 +1,13 @@
 #include "geometry/calib.h"
 
 #include <algorithm>
+#include <opencv2/calib3d.hpp>
 #include <sstream>
 #include <vector>
 
 #include "geometry/calib_internal.h"
 #include "io/formats.h"
+#include "util/atomic_file.h"
 
 namespace defom::geom {
 
@@ -49,6 +51,10 @@ const char* to_string(DistortionModel m) {
       return "equidistant";
   }
   return "?";
+}
+
+const char* units_name(double units_to_m) {
+  return units_to_m == 1.0 ? "m" : units_to_m == 0.01 ? "cm" : "mm";
 }
 
 RectifiedIntrinsics RectifiedIntrinsics::scaled(double s) const {
@@ -150,6 +156,35 @@ StereoCalibration load_calibration(const std::string& spec) {
   throw CalibError("--calib '" + spec +
                    "': several files are only for OpenCV FileStorage (merged) or ROS camera_info "
                    "(left,right)");
+}
+
+StereoCalibration example_raw_rig(cv::Size size) {
+  StereoCalibration c;
+  c.source = "example rig";
+  c.format = CalibFormat::kOpenCV;
+  c.model = DistortionModel::kPinhole;
+  c.image_size = size;
+  const double w = size.width, h = size.height, f = 0.75 * w;
+  c.K1 = (cv::Mat_<double>(3, 3) << f, 0, 0.5 * w + 0.011 * w, 0, 0.998 * f, 0.5 * h - 0.009 * h, 0,
+          0, 1);
+  c.K2 = (cv::Mat_<double>(3, 3) << 0.99 * f, 0, 0.5 * w - 0.008 * w, 0, 0.991 * f,
+          0.5 * h + 0.012 * h, 0, 0, 1);
+  c.D1 = (cv::Mat_<double>(1, 5) << -0.12, 0.03, 0.0008, -0.0006, 0.0);
+  c.D2 = (cv::Mat_<double>(1, 5) << -0.11, 0.025, -0.0005, 0.0004, 0.0);
+  cv::Mat rvec = (cv::Mat_<double>(3, 1) << 0.004, -0.008, 0.003);
+  cv::Rodrigues(rvec, c.R);
+  c.T = (cv::Mat_<double>(3, 1) << -0.12, 0.0015, -0.001);
+  c.units_to_m = 1.0;
+  return c;
+}
+
+void write_opencv_calibration(const std::string& path, const StereoCalibration& c) {
+  cv::FileStorage fs(".yml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY);
+  fs << "image_width" << c.image_size.width << "image_height" << c.image_size.height;
+  fs << "distortion_model" << to_string(c.model);
+  fs << "units" << units_name(c.units_to_m);
+  fs << "K1" << c.K1 << "D1" << c.D1 << "K2" << c.K2 << "D2" << c.D2 << "R" << c.R << "T" << c.T;
+  util::write_file_atomic(path, fs.releaseAndGetString());
 }
 
 }  // namespace defom::geom

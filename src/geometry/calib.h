@@ -40,6 +40,8 @@ enum class DistortionModel {
 
 const char* to_string(CalibFormat f);
 const char* to_string(DistortionModel m);
+// "m", "cm" or "mm" for StereoCalibration::units_to_m 1, 0.01, 0.001.
+const char* units_name(double units_to_m);
 
 // The rectified rig in which disparity, depth and points are reported: left camera
 // x = fx * X / Z + cx0, right camera x = fx * (X - baseline) / Z + cx1, rows y = fy * Y / Z + cy.
@@ -83,5 +85,15 @@ StereoCalibration parse_calibration_text(const std::string& text, const std::str
 RectifiedIntrinsics intrinsics_from_projections(const cv::Mat& P1, const cv::Mat& P2,
                                                 double units_to_m, const std::string& units,
                                                 cv::Size size, const std::string& name);
+
+// A raw calibrated rig for examples and tests (`size` images, metres): pinhole cameras with
+// radial-tangential distortion (barrel, k1 ~ -0.12), slightly different intrinsics, rotated a
+// few milliradians against each other, 12 cm apart; fx = 0.75 * width.
+StereoCalibration example_raw_rig(cv::Size size);
+
+// The raw rig of `c` (K1 D1 K2 D2 R T, the image size, distortion_model and units) as OpenCV
+// FileStorage YAML, as cv::stereoCalibrate's users save it; load_calibration reads it back.
+// Atomic.
+void write_opencv_calibration(const std::string& path, const StereoCalibration& c);
 
 }  // namespace defom::geom

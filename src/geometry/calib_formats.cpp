@@ -110,8 +110,6 @@ double parse_units(const std::string& s, const std::string& name) {
   fail(name, "key 'units': unknown units '" + s + "' (m, cm, mm)");
 }
 
-std::string units_name(double to_m) { return to_m == 1.0 ? "m" : to_m == 0.01 ? "cm" : "mm"; }
-
 bool is_zero(const cv::Mat& m) { return m.empty() || cv::countNonZero(cv::abs(m) > 1e-12) == 0; }
 
 // A raw rig that needs no rectification: no distortion, parallel cameras, horizontal baseline,

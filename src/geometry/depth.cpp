@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <limits>
 #include <opencv2/imgproc.hpp>
@@ -110,7 +111,8 @@ void write_ply(const std::string& path, const PointCloud& cloud) {
 
 cv::Mat render_top_down(const PointCloud& cloud, int size) {
   if (cloud.xyz.empty()) return cv::Mat(size, size, CV_8UC3, cv::Scalar(255, 255, 255));
-  // Extent from the 1st..99th percentiles so that a few stray points do not shrink the view.
+  // Extent from the 1st..99th percentiles so that a few stray points do not shrink the view;
+  // the camera (x = 0, z = 0) always in view, at the bottom.
   std::vector<float> xs, zs;
   for (const auto& p : cloud.xyz) xs.push_back(p.x), zs.push_back(p.z);
   auto pct = [](std::vector<float> v, double q) {
@@ -118,23 +120,53 @@ cv::Mat render_top_down(const PointCloud& cloud, int size) {
     std::nth_element(v.begin(), v.begin() + static_cast<long>(k), v.end());
     return v[k];
   };
-  const float x0 = pct(xs, 0.01), x1 = pct(xs, 0.99), z0 = 0.95f * pct(zs, 0.01),
-              z1 = pct(zs, 0.99);
+  const float x0 = std::min(0.0f, pct(xs, 0.01)), x1 = std::max(0.0f, pct(xs, 0.99));
+  const float z0 = 0.0f, z1 = std::max(1e-6f, pct(zs, 0.99));
   const float ext = std::max({x1 - x0, z1 - z0, 1e-6f});
-  const double s = (size - 1) / ext;
-  const int w = std::max(1, static_cast<int>(std::ceil((x1 - x0) * s)) + 1);
-  const int h = std::max(1, static_cast<int>(std::ceil((z1 - z0) * s)) + 1);
+  const int margin = std::max(4, size / 50);
+  const double s = (size - 1 - 2 * margin) / ext;
+  const int w = std::max(1, static_cast<int>(std::ceil((x1 - x0) * s)) + 1 + 2 * margin);
+  const int h = std::max(1, static_cast<int>(std::ceil((z1 - z0) * s)) + 1 + 2 * margin);
   cv::Mat img(h, w, CV_8UC3, cv::Scalar(255, 255, 255));
+  auto px = [&](float x, float z) {
+    return cv::Point(margin + static_cast<int>(std::lround((x - x0) * s)),
+                     h - 1 - margin - static_cast<int>(std::lround((z - z0) * s)));
+  };
+  // Depth rulers every 1, 2 or 5 x 10^k metres (at most ~8), labelled on the left.
+  const double raw_step = (z1 - z0) / 8.0;
+  const double mag = std::pow(10.0, std::floor(std::log10(raw_step)));
+  const double step = raw_step <= mag       ? mag
+                      : raw_step <= 2 * mag ? 2 * mag
+                      : raw_step <= 5 * mag ? 5 * mag
+                                            : 10 * mag;
+  const double font = std::max(0.3, size / 2000.0);
+  for (int k = 1; k * step <= z1; ++k) {
+    const int v = px(0.0f, static_cast<float>(k * step)).y;
+    cv::line(img, cv::Point(0, v), cv::Point(w - 1, v), cv::Scalar(225, 225, 225), 1);
+    char label[32];
+    std::snprintf(label, sizeof label, "%g m", k * step);
+    cv::putText(img, label, cv::Point(2, v - 3), cv::FONT_HERSHEY_SIMPLEX, font,
+                cv::Scalar(150, 150, 150), 1, cv::LINE_AA);
+  }
+  // Square splats sized to the density (a sparse cloud would be scattered single pixels).
+  const int r = std::clamp(
+      static_cast<int>(0.3 * size / std::sqrt(static_cast<double>(cloud.xyz.size()))), 0, 3);
   cv::Mat top(h, w, CV_32FC1, cv::Scalar(std::numeric_limits<float>::infinity()));
   for (size_t i = 0; i < cloud.xyz.size(); ++i) {
     const auto& p = cloud.xyz[i];
-    const int u = static_cast<int>(std::lround((p.x - x0) * s));
-    const int v = h - 1 - static_cast<int>(std::lround((p.z - z0) * s));
-    if (u < 0 || v < 0 || u >= w || v >= h || !(p.y < top.at<float>(v, u))) continue;
-    top.at<float>(v, u) = p.y;
-    const auto& c = cloud.rgb[i];
-    img.at<cv::Vec3b>(v, u) = cv::Vec3b(c[2], c[1], c[0]);
+    const cv::Point c = px(p.x, p.z);
+    const auto& rgb = cloud.rgb[i];
+    for (int v = c.y - r; v <= c.y + r; ++v) {
+      for (int u = c.x - r; u <= c.x + r; ++u) {
+        if (u < 0 || v < 0 || u >= w || v >= h || !(p.y < top.at<float>(v, u))) continue;
+        top.at<float>(v, u) = p.y;
+        img.at<cv::Vec3b>(v, u) = cv::Vec3b(rgb[2], rgb[1], rgb[0]);
+      }
+    }
   }
+  // The camera: a black dot at x = 0, z = 0.
+  cv::circle(img, px(0.0f, 0.0f), std::max(3, size / 150), cv::Scalar(0, 0, 0), cv::FILLED,
+             cv::LINE_AA);
   return img;
 }
 

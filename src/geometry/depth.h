@@ -41,8 +41,10 @@ std::string encode_ply(const PointCloud& cloud);
 void write_ply(const std::string& path, const PointCloud& cloud);
 
 // A top-down view of the cloud (x to the right, depth upwards: far points at the top; the view
-// spans the 1st..99th percentiles of x and z), each point splatted with its colour; where points
-// overlap the highest one (smallest y) wins. `size` pixels on the longer side. CV_8UC3 BGR.
+// spans the camera and the 1st..99th percentiles of x, up to the 99th of z), each point splatted
+// with its colour (squares of up to 7x7 pixels for sparse clouds); where points overlap the
+// highest one (smallest y) wins. Grey depth rulers with labels in metres; the camera as a black
+// dot at the bottom. `size` pixels on the longer side. CV_8UC3 BGR.
 cv::Mat render_top_down(const PointCloud& cloud, int size = 800);
 
 }  // namespace defom::geom

@@ -25,6 +25,27 @@ std::string size_str(cv::Size s) {
   return std::to_string(s.width) + "x" + std::to_string(s.height);
 }
 
+// Where each raw pixel of a camera lies in its rectified image (CV_32FC2): the rig's own
+// undistortion, then the rectifying rotation and projection.
+cv::Mat raw_to_rectified(const StereoCalibration& c, bool left, const cv::Mat& R, const cv::Mat& P,
+                         cv::Size size) {
+  std::vector<cv::Point2f> raw;
+  raw.reserve(static_cast<size_t>(size.area()));
+  for (int y = 0; y < size.height; ++y) {
+    for (int x = 0; x < size.width; ++x) raw.emplace_back(float(x), float(y));
+  }
+  const cv::Mat& K = left ? c.K1 : c.K2;
+  const cv::Mat& D = left ? c.D1 : c.D2;
+  const cv::Mat Pk = P(cv::Rect(0, 0, 3, 3));
+  std::vector<cv::Point2f> rect;
+  if (c.model == DistortionModel::kFisheye) {
+    cv::fisheye::undistortPoints(raw, rect, K, D, R, Pk);
+  } else {
+    cv::undistortPoints(raw, rect, K, D, R, Pk);
+  }
+  return cv::Mat(rect, true).reshape(2, size.height);
+}
+
 }  // namespace
 
 Rectifier::Rectifier(const StereoCalibration& calib, cv::Size image_size, double alpha)
@@ -63,10 +84,7 @@ Rectifier::Rectifier(const StereoCalibration& calib, cv::Size image_size, double
       throw CalibError(source_ + ": stereo rectification failed: " + e.err);
     }
   }
-  intr_ = intrinsics_from_projections(P1, P2, calib.units_to_m,
-                                      calib.units_to_m == 1.0    ? "m"
-                                      : calib.units_to_m == 0.01 ? "cm"
-                                                                 : "mm",
+  intr_ = intrinsics_from_projections(P1, P2, calib.units_to_m, units_name(calib.units_to_m),
                                       image_size, source_);
   R1_ = R1.clone(), R2_ = R2.clone(), P1_ = P1.clone(), P2_ = P2.clone();
   const cv::Mat P1k = P1(cv::Rect(0, 0, 3, 3)), P2k = P2(cv::Rect(0, 0, 3, 3));
@@ -79,19 +97,9 @@ Rectifier::Rectifier(const StereoCalibration& calib, cv::Size image_size, double
     cv::initUndistortRectifyMap(calib.K1, calib.D1, R1, P1k, image_size, CV_32FC1, map1x_, map1y_);
     cv::initUndistortRectifyMap(calib.K2, calib.D2, R2, P2k, image_size, CV_32FC1, map2x_, map2y_);
   }
-  // Raw left pixel -> rectified left position (the inverse of map1).
-  std::vector<cv::Point2f> raw;
-  raw.reserve(static_cast<size_t>(image_size.area()));
-  for (int y = 0; y < image_size.height; ++y) {
-    for (int x = 0; x < image_size.width; ++x) raw.emplace_back(float(x), float(y));
-  }
-  std::vector<cv::Point2f> rect;
-  if (fisheye) {
-    cv::fisheye::undistortPoints(raw, rect, calib.K1, calib.D1, R1, P1k);
-  } else {
-    cv::undistortPoints(raw, rect, calib.K1, calib.D1, R1, P1k);
-  }
-  raw_to_rect_ = cv::Mat(rect, true).reshape(2, image_size.height);
+  // Raw pixel -> rectified position (the inverses of map1 and map2).
+  raw_to_rect_ = raw_to_rectified(calib, true, R1, P1, image_size);
+  raw_to_rect_right_ = raw_to_rectified(calib, false, R2, P2, image_size);
 }
 
 void Rectifier::rectify(const cv::Mat& left, const cv::Mat& right, cv::Mat& left_rect,
@@ -110,6 +118,25 @@ void Rectifier::rectify(const cv::Mat& left, const cv::Mat& right, cv::Mat& left
   }
   cv::remap(left, left_rect, map1x_, map1y_, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar());
   cv::remap(right, right_rect, map2x_, map2y_, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar());
+}
+
+void Rectifier::unrectify(const cv::Mat& left_rect, const cv::Mat& right_rect, cv::Mat& left_raw,
+                          cv::Mat& right_raw) const {
+  for (const auto* m : {&left_rect, &right_rect}) {
+    if (m->size() != size_) {
+      throw CalibError(source_ + ": the rectified images are " + size_str(m->size()) +
+                       " but the rig's images are " + size_str(size_));
+    }
+  }
+  if (passthrough_) {
+    left_raw = left_rect;
+    right_raw = right_rect;
+    return;
+  }
+  cv::remap(left_rect, left_raw, raw_to_rect_, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_CONSTANT,
+            cv::Scalar());
+  cv::remap(right_rect, right_raw, raw_to_rect_right_, cv::noArray(), cv::INTER_LINEAR,
+            cv::BORDER_CONSTANT, cv::Scalar());
 }
 
 cv::Mat Rectifier::depth_to_raw_left(const cv::Mat& depth_rect) const {

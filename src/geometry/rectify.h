@@ -34,6 +34,13 @@ class Rectifier {
   // camera (the rectification rotates the camera). Pass-through rigs return the map itself.
   cv::Mat depth_to_raw_left(const cv::Mat& depth_rect) const;
 
+  // The inverse of rectify(): the raw, distorted images the rig would take of a rectified pair
+  // (bilinear; raw pixels whose rays leave the rectified view are 0). For example data and tests:
+  // a rectified synthetic pair becomes the raw pair of this calibration. Pass-through rigs
+  // return the images themselves.
+  void unrectify(const cv::Mat& left_rect, const cv::Mat& right_rect, cv::Mat& left_raw,
+                 cv::Mat& right_raw) const;
+
   // Where each raw left pixel lies in the rectified left image (CV_32FC2), for tests and tools.
   const cv::Mat& raw_to_rect_left() const { return raw_to_rect_; }
   // The rectification (identity / the calibration's projections for pass-through rigs):
@@ -51,7 +58,7 @@ class Rectifier {
   RectifiedIntrinsics intr_;
   cv::Mat R1_, R2_, P1_, P2_;
   cv::Mat map1x_, map1y_, map2x_, map2y_;
-  cv::Mat raw_to_rect_;
+  cv::Mat raw_to_rect_, raw_to_rect_right_;
 };
 
 }  // namespace defom::geom

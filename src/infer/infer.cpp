@@ -66,16 +66,6 @@ std::vector<StereoPair> expand_pairs(const std::string& left, const std::string&
   return pairs;
 }
 
-void set_camera(InferOptions& o, const CameraConfig& camera) {
-  o.calib = camera.calib;
-  o.rectify_alpha = camera.rectify_alpha;
-  o.confidence = camera.confidence;
-  o.lr_tau = camera.lr_tau;
-  o.min_depth = camera.min_depth;
-  o.max_depth = camera.max_depth;
-  o.min_confidence = camera.min_confidence;
-}
-
 namespace {
 
 // `path` as given for one pair; for several, the file name prefixed by the frame's stem.
@@ -99,9 +89,10 @@ std::string lower_ext(const std::string& path) {
 }
 
 void check_options(const InferOptions& o) {
+  const CameraConfig& c = o.camera;
   const bool geometry = !o.depth.empty() || !o.cloud.empty() || !o.cloud_preview.empty() ||
                         o.raw_frame || !o.save_rectified.empty();
-  if (geometry && o.calib.empty())
+  if (geometry && c.calib.empty())
     throw std::invalid_argument(
         "--depth, --cloud, --cloud-preview, --raw-frame and --save-rectified need --calib (the "
         "focal length and baseline)");
@@ -114,11 +105,11 @@ void check_options(const InferOptions& o) {
     throw std::invalid_argument("--cloud " + o.cloud + ": expected a .ply file name");
   if (!o.cloud_preview.empty() && lower_ext(o.cloud_preview) != ".png")
     throw std::invalid_argument("--cloud-preview " + o.cloud_preview + ": expected a .png");
-  if (o.min_confidence > 0 && !o.confidence)
+  if (c.min_confidence > 0 && !c.confidence)
     throw std::invalid_argument("--min-confidence needs --confidence");
-  if (o.max_depth > 0 && o.max_depth <= o.min_depth)
+  if (c.max_depth > 0 && c.max_depth <= c.min_depth)
     throw std::invalid_argument("--max-depth must be larger than --min-depth");
-  if (!(o.lr_tau >= 0)) throw std::invalid_argument("--lr-tau must be >= 0");
+  if (!(c.lr_tau >= 0)) throw std::invalid_argument("--lr-tau must be >= 0");
 }
 
 std::string format_duration(double s) {
@@ -155,8 +146,8 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
   const bool single_file = !several && fs::path(opts.out).extension() == ".pfm";
   std::optional<geom::StereoCalibration> calib;
   std::unique_ptr<geom::Rectifier> rectifier;  // built once, on the first frame's size
-  if (!opts.calib.empty()) {
-    calib = geom::load_calibration(opts.calib);
+  if (!opts.camera.calib.empty()) {
+    calib = geom::load_calibration(opts.camera.calib);
     log << "calibration: " << geom::to_string(calib->format) << " (" << calib->source << "), "
         << (calib->is_rectified ? "already rectified"
                                 : std::string(geom::to_string(calib->model)) +
@@ -181,7 +172,8 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
     geom::RectifiedIntrinsics intr;
     if (calib) {
       if (!rectifier) {
-        rectifier = std::make_unique<geom::Rectifier>(*calib, left.size(), opts.rectify_alpha);
+        rectifier =
+            std::make_unique<geom::Rectifier>(*calib, left.size(), opts.camera.rectify_alpha);
         const auto& in = rectifier->intrinsics();
         log << "rectified rig: fx " << in.fx << " px, cx0 " << in.cx0 << ", cx1 " << in.cx1
             << " (doffs " << in.doffs() << "), cy " << in.cy << ", baseline " << in.baseline_m
@@ -219,11 +211,11 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
     auto disp = predictor.predict(left, right, p.left);
     const auto t1 = std::chrono::steady_clock::now();
     std::optional<geom::LRConsistency> lr;
-    if (opts.confidence) {
+    if (opts.camera.confidence) {
       cv::Mat lm, rm;
       geom::mirror_swap(left, right, lm, rm);
       const cv::Mat dr = geom::right_disparity_from_mirrored(predictor.predict(lm, rm, p.right));
-      lr = geom::lr_consistency(disp, dr, opts.lr_tau);
+      lr = geom::lr_consistency(disp, dr, opts.camera.lr_tau);
       r.lr_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
     }
     r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -272,15 +264,15 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
         // One colour picture per name (z.pfm and z.png share z_color.png).
         const std::string color = with_suffix(path, "_color", ".png");
         if (std::find(r.extra.begin(), r.extra.end(), color) == r.extra.end()) {
-          write_depth_png_color(color, depth, opts.min_depth, opts.max_depth);
+          write_depth_png_color(color, depth, opts.camera.min_depth, opts.camera.max_depth);
           r.extra.push_back(color);
         }
         if (opts.raw_frame) write(with_suffix(path, "_raw", lower_ext(path)), raw_depth);
       }
       if (!opts.cloud.empty() || !opts.cloud_preview.empty()) {
         geom::CloudFilter f;
-        f.min_depth = opts.min_depth, f.max_depth = opts.max_depth;
-        f.min_confidence = opts.min_confidence;
+        f.min_depth = opts.camera.min_depth, f.max_depth = opts.camera.max_depth;
+        f.min_confidence = opts.camera.min_confidence;
         const auto cloud =
             geom::make_point_cloud(depth, intr, left, lr ? lr->confidence : cv::Mat(), f);
         if (!opts.cloud.empty()) {

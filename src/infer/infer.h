@@ -32,22 +32,16 @@ struct InferOptions {
   // Output paths below are used as given for one pair; for several pairs each frame's outputs
   // get the left image's stem as a prefix of the file name (dir/depth.pfm ->
   // dir/<stem>_depth.pfm).
-  std::string calib;               // --calib: calibration file(s) (geometry/calib.h)
-  double rectify_alpha = 0;        // stereoRectify's alpha (fisheye: balance)
+  // The camera: section (io/config.h CameraConfig: calib, rectify_alpha, confidence, lr_tau,
+  // min/max depth, min_confidence), which defom_infer's flags set: one source for both.
+  CameraConfig camera;
   std::string save_rectified;      // folder for the rectified pair and rectified.json
   bool raw_frame = false;          // also write the depth mapped back onto the raw left image
   std::vector<std::string> depth;  // .pfm (metres, inf invalid) and/or .png (16-bit mm, 0 invalid);
                                    // each also writes <name>_color.png (colourised, legend)
   std::string cloud;               // .ply (binary little-endian, metres)
   std::string cloud_preview;       // top-down splat .png of the cloud
-  double min_depth = 0, max_depth = 0, min_confidence = 0;  // cloud filters (metres, [0, 1])
-  bool confidence = false;  // left-right check: a second forward on the mirrored swapped pair
-  double lr_tau = 1.0;      // consistency threshold (pixels)
 };
-
-// The camera section's values (calib, rectify_alpha, confidence, lr_tau, depth and confidence
-// filters) into o: defom_infer's flags and a config's camera: are one source.
-void set_camera(InferOptions& o, const CameraConfig& camera);
 
 struct InferResult {
   std::string pfm, png;

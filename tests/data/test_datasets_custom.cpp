@@ -218,6 +218,10 @@ TEST(CustomDataset, DepthToDisparityThroughACalibrationFile) {
   const StereoSample s = make_dataset("custom:c", with_custom("c", c))->load(0);
   EXPECT_FLOAT_EQ(at(s.disp, 5, 5), 500.0f * 0.12f / 2.0f - 4.0f);  // 26 px
   EXPECT_EQ(at(s.valid, 5, 5), 1.0f);
+  // The sample carries the rig (for the metric depth of predictions).
+  ASSERT_TRUE(s.has_rig());
+  EXPECT_DOUBLE_EQ(s.rig.fx, 500.0);
+  EXPECT_DOUBLE_EQ(s.rig.doffs(), 4.0);
   // A raw calibration (no rectified projections) cannot describe a set of rectified images.
   t.text("c/raw.yml",
          "%YAML:1.0\nK1: !!opencv-matrix\n  rows: 3\n  cols: 3\n  dt: d\n"

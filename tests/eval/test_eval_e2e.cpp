@@ -85,6 +85,8 @@ struct Item {
   std::string left_rel, right_rel;
   std::string stem;  // the evaluation's "<index>_<stem>" (index added when checking)
   cv::Mat gt;        // as the files decode it (KITTI quantised)
+  // The sample's calibration file, where the tree has one (fx 0: none).
+  double fx = 0, baseline_m = 0, doffs = 0;
 };
 
 // Tiny trees for every evaluation set, with ground truth = prediction + offsets.
@@ -177,6 +179,14 @@ class EvalTrees : public ::testing::Test {
           }
         tree_->raw16(base + k.gt + "/" + frame + ".png", u16);
         it.gt = gt;
+        if (i == 0 && std::string(k.key) == "kitti15") {
+          // data_scene_flow_calib's file for frame 0 (frame 1 has none): 0.5 m baseline.
+          tree_->text(base + "calib_cam_to_cam/000000.txt",
+                      "S_rect_02: 9.400000e+01 6.400000e+01\n"
+                      "P_rect_02: 70 0 47 0 0 70 32 0 0 0 1 0\n"
+                      "P_rect_03: 70 0 47 -35 0 70 32 0 0 0 1 0\n");
+          it.fx = 70, it.baseline_m = 0.5;
+        }
         items_[k.key].push_back(it);
         ++seed;
         // The _11 frame of the pair is not listed.
@@ -207,6 +217,12 @@ class EvalTrees : public ::testing::Test {
       it.gt.at<float>(4, 4) = 1500.0f;  // finite but >= 1000: invalid
       tree_->pfm(dir + "/disp0GT.pfm", it.gt);
       tree_->png8(dir + "/mask0nocc.png", mask);
+      if (std::string(scene) == "Adiron") {  // the other scenes have no calib.txt
+        tree_->text(dir + "/calib.txt",
+                    "cam0=[80 0 47; 0 80 32; 0 0 1]\ncam1=[80 0 49.5; 0 80 32; 0 0 1]\n"
+                    "doffs=2.5\nbaseline=150\nwidth=94\nheight=64\nndisp=32\n");
+        it.fx = 80, it.baseline_m = 0.15, it.doffs = 2.5;
+      }
       if (std::string(scene) != "Extra") items_["middlebury_H"].push_back(it);
       ++seed;
     }
@@ -227,6 +243,12 @@ class EvalTrees : public ::testing::Test {
           if ((y == 5 && x % 7 == 0) || it.gt.at<float>(y, x) <= 0.0f) it.gt.at<float>(y, x) = kInf;
       it.gt.at<float>(6, 6) = 2000.0f;  // finite but >= 1024: invalid
       tree_->pfm(std::string("ETH3D/two_view_training_gt/") + scene + "/disp0GT.pfm", it.gt);
+      if (std::string(scene) == "electro_1l") {
+        tree_->text(std::string("ETH3D/two_view_training/") + scene + "/calib.txt",
+                    "cam0=[60 0 48; 0 60 32; 0 0 1]\ncam1=[60 0 48; 0 60 32; 0 0 1]\ndoffs=0\n"
+                    "baseline=60\nwidth=96\nheight=64\nndisp=64\n");
+        it.fx = 60, it.baseline_m = 0.06;
+      }
       items_["eth3d"].push_back(it);
       ++seed;
     }
@@ -304,6 +326,27 @@ TEST_F(EvalTrees, EveryDatasetMatchesIndependentMetrics) {
       // The saved prediction is the model's output for this pair.
       const cv::Mat again = predict_files(it.left_rel, it.right_rel);
       EXPECT_LE(cv::norm(pred, again, cv::NORM_INF), 1e-4);
+      // With the sample's calibration file, the prediction as metric depth too.
+      ASSERT_EQ(fs::exists(stem + "_depth.pfm"), it.fx > 0) << stem;
+      if (it.fx > 0) {
+        EXPECT_TRUE(fs::exists(stem + "_depth.png"));
+        const cv::Mat z = defom::io::read_pfm(stem + "_depth.pfm");
+        ASSERT_EQ(z.size(), pred.size());
+        int finite = 0;
+        for (int y = 0; y < z.rows; ++y)
+          for (int x = 0; x < z.cols; ++x) {
+            const double d = pred.at<float>(y, x) + it.doffs;
+            const float got = z.at<float>(y, x);
+            if (d <= 0) {
+              EXPECT_TRUE(std::isinf(got)) << x << "," << y;
+              continue;
+            }
+            const double want = it.fx * it.baseline_m / d;
+            EXPECT_NEAR(got, want, 1e-6 * want) << x << "," << y;
+            ++finite;
+          }
+        EXPECT_GT(finite, z.total() / 2);
+      }
       double sum = 0.0;
       std::int64_t n = 0, bad = 0;
       for (int y = 0; y < pred.rows; ++y)

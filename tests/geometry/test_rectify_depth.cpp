@@ -438,7 +438,22 @@ TEST(Depth, PlyReadsBackWithAnIndependentParserAndFiltersApply) {
   EXPECT_EQ(v[3].g, 107);
   EXPECT_EQ(v[3].b, 207);
   // The top-down preview has the image's colours where the points fall.
-  const cv::Mat top = render_top_down(make_point_cloud(z, in, rgb), 200);
-  EXPECT_EQ(top.type(), CV_8UC3);
-  EXPECT_GT(cv::countNonZero(top.reshape(1) != 255), 0);
+  const PointCloud all = make_point_cloud(z, in, rgb);
+  const cv::Mat top = render_top_down(all, 200);
+  ASSERT_EQ(top.type(), CV_8UC3);
+  EXPECT_EQ(std::max(top.cols, top.rows), 200);
+  // Each point's colour (BGR) is drawn, but for the stray one beyond the 99th depth percentile
+  // (z 10 m, the view ends at 4 m); the camera is a black dot at the bottom.
+  for (size_t i = 0; i < all.xyz.size(); ++i) {
+    if (all.xyz[i].z > 5) continue;
+    const cv::Vec3b bgr(all.rgb[i][2], all.rgb[i][1], all.rgb[i][0]);
+    int found = 0;
+    for (int k = 0; k < int(top.total()); ++k) found += top.at<cv::Vec3b>(k) == bgr;
+    EXPECT_GT(found, 0) << "point " << i << " (z " << all.xyz[i].z << ") not drawn";
+  }
+  int dark_bottom = 0;
+  for (int x = 0; x < top.cols; ++x)
+    for (int y = top.rows * 9 / 10; y < top.rows; ++y)
+      dark_bottom += top.at<cv::Vec3b>(y, x) == cv::Vec3b(0, 0, 0);
+  EXPECT_GT(dark_bottom, 4);
 }

@@ -56,11 +56,9 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
   o.cloud = dir_.file("out/c.ply");
   o.cloud_preview = dir_.file("out/top.png");
   // The geometry as a config's camera: section gives it (defom_infer's flags set the same keys).
-  defom::CameraConfig camera;
-  camera.calib = dir_.file("calib.txt");
-  camera.confidence = true;
-  camera.max_depth = 2.0;  // cuts part of the depths (d > 2.8 px kept): checked below
-  set_camera(o, camera);
+  o.camera.calib = dir_.file("calib.txt");
+  o.camera.confidence = true;
+  o.camera.max_depth = 2.0;  // cuts part of the depths (d > 2.8 px kept): checked below
   o.save_rectified = dir_.file("rect");
   std::ostringstream log;
   const auto pairs = expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
@@ -110,7 +108,7 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
 TEST_F(InferGeometry, SequenceWritesOneOutputPerFrameWithEta) {
   InferOptions o;
   o.out = dir_.file("seq");
-  o.calib = dir_.file("calib.txt");
+  o.camera.calib = dir_.file("calib.txt");
   o.depth = {dir_.file("seq/depth.pfm")};
   std::ostringstream log;
   run_inference(*predictor_, expand_pairs(dir_.file("L"), dir_.file("R")), o, log);
@@ -132,7 +130,7 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
   fs.release();
   InferOptions o;
   o.out = dir_.file("raw/d.pfm");
-  o.calib = dir_.file("rig.yml");
+  o.camera.calib = dir_.file("rig.yml");
   o.depth = {dir_.file("raw/z.pfm")};
   o.raw_frame = true;
   std::ostringstream log;
@@ -145,7 +143,7 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
   std::ofstream(dir_.file("calib_big.txt"))
       << "cam0=[80 0 47.5; 0 80 31.5; 0 0 1]\ncam1=[80 0 49.5; 0 80 31.5; 0 0 1]\n"
          "baseline=120\nwidth=640\nheight=480\n";
-  o.calib = dir_.file("calib_big.txt");
+  o.camera.calib = dir_.file("calib_big.txt");
   o.raw_frame = false;
   try {
     run_inference(*predictor_, expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")), o, log);
@@ -172,13 +170,13 @@ TEST_F(InferGeometry, OptionErrors) {
   a.depth = {dir_.file("z.pfm")};
   EXPECT_NE(err(a).find("need --calib"), std::string::npos);
   InferOptions b;
-  b.calib = dir_.file("calib.txt");
+  b.camera.calib = dir_.file("calib.txt");
   b.depth = {dir_.file("z.tif")};
   EXPECT_NE(err(b).find("expected a .pfm or .png"), std::string::npos);
   InferOptions c;
-  c.calib = dir_.file("calib.txt");
+  c.camera.calib = dir_.file("calib.txt");
   c.cloud = dir_.file("c.ply");
-  c.min_confidence = 0.5;
+  c.camera.min_confidence = 0.5;
   EXPECT_NE(err(c).find("--min-confidence needs --confidence"), std::string::npos);
   EXPECT_FALSE(defom::io::file_exists(dir_.file("e/d.pfm")));  // checked before any work
 }
