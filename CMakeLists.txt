@@ -61,7 +61,7 @@ defom_library(defomlib_io io/checkpoint*.cpp io/pickle*.cpp io/unpickler*.cpp io
 target_include_directories(defomlib_io SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
 target_link_libraries(defomlib_io PUBLIC defomlib_base ${TORCH_LIBRARIES})
 
-defom_library(defomlib_models models/*.cpp)
+defom_library(defomlib_models models/*.cpp models/kernels/*.cpp)
 target_link_libraries(defomlib_models PUBLIC defomlib_io OpenMP::OpenMP_CXX)
 
 defom_library(defomlib_data data/*.cpp)

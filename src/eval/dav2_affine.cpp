@@ -16,6 +16,7 @@
 #include "io/formats.h"
 #include "models/dpt.h"
 #include "models/fill.h"
+#include "models/ops.h"
 #include "models/padder.h"
 #include "models/weights.h"
 #include "util/atomic_file.h"

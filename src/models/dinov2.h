@@ -30,11 +30,6 @@ struct LayerScaleImpl : torch::nn::Module {
 };
 TORCH_MODULE(LayerScale);
 
-// Softmax over the last dimension of a contiguous fp32 or bf16 tensor, in place, without
-// autograd (inference). AVX-512 kernel when the CPU has it (float arithmetic, one rounding to
-// the tensor's dtype at the end, as ATen's); otherwise ATen's softmax. Returns x.
-torch::Tensor& softmax_lastdim_(torch::Tensor& x);
-
 struct AttentionImpl : torch::nn::Module {
   AttentionImpl(int64_t dim, int64_t num_heads);
   torch::Tensor forward(const torch::Tensor& x);

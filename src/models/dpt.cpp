@@ -2,6 +2,8 @@
 
 #include <stdexcept>
 
+#include "models/ops.h"
+
 namespace defom::models {
 
 namespace nn = torch::nn;
@@ -12,10 +14,6 @@ DptSpec dpt_spec(const std::string& encoder) {
   if (encoder == "vitl") return {256, {256, 512, 1024, 1024}};
   if (encoder == "vitg") return {384, {1536, 1536, 1536, 1536}};
   throw std::invalid_argument("unknown dinov2_encoder '" + encoder + "'");
-}
-
-torch::Tensor resize_bilinear_ac(const torch::Tensor& x, int64_t h, int64_t w) {
-  return at::upsample_bilinear2d(x, {h, w}, /*align_corners=*/true);
 }
 
 static nn::Conv2d conv(int64_t in, int64_t out, int64_t k, int64_t stride = 1, int64_t pad = 0,

@@ -84,7 +84,4 @@ struct DptFeatImpl : DptBaseImpl {
 };
 TORCH_MODULE(DptFeat);
 
-// Bilinear resize with align_corners=True (the reference's F.interpolate everywhere here).
-torch::Tensor resize_bilinear_ac(const torch::Tensor& x, int64_t h, int64_t w);
-
 }  // namespace defom::models

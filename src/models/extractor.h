@@ -18,12 +18,6 @@ namespace defom::models {
 // batch | group | instance | none, as the reference's norm_fn.
 torch::nn::AnyModule make_norm(const std::string& norm_fn, int64_t channels);
 
-// norm(x) followed by a ReLU when `relu`. Without autograd, on a channels-last float tensor and
-// an instance norm or an eval-mode batch norm, this runs a fused kernel that overwrites x (the
-// callers pass fresh convolution outputs): ATen's instance norm returns NCHW from channels-last
-// input, which made every following convolution reorder its input.
-torch::Tensor norm_act(torch::nn::AnyModule& norm, torch::Tensor x, bool relu);
-
 // conv3x3 -> norm1 -> ReLU. norm2 (and norm3 when in != out) exist in the reference but are
 // unused; they are kept so state dicts match.
 struct ConvBlockImpl : torch::nn::Module {

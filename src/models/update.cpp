@@ -1,6 +1,8 @@
 #include "models/update.h"
 
-#include "models/dpt.h"
+#include <algorithm>
+
+#include "models/ops.h"
 
 namespace defom::models {
 
@@ -32,6 +34,32 @@ ConvGRUImpl::ConvGRUImpl(int64_t hidden_dim, int64_t input_dim) {
   convq = register_module("convq", make_conv(hidden_dim + input_dim, hidden_dim, 3));
 }
 
+std::pair<torch::Tensor, torch::Tensor> ConvGRUImpl::zr_weight_and_bias() {
+  const std::array<const torch::Tensor*, 4> parts{&convz->weight, &convr->weight, &convz->bias,
+                                                  &convr->bias};
+  const bool autograd = torch::GradMode::is_enabled() &&
+                        std::any_of(parts.begin(), parts.end(),
+                                    [](const torch::Tensor* t) { return t->requires_grad(); });
+  if (autograd) {  // gradients must reach convz and convr: a fresh concatenation
+    return {torch::cat({convz->weight, convr->weight}, 0),
+            torch::cat({convz->bias, convr->bias}, 0)};
+  }
+  std::array<const void*, 4> ptrs{};
+  std::array<int64_t, 4> versions{};
+  for (size_t i = 0; i < parts.size(); ++i) {
+    ptrs[i] = parts[i]->data_ptr();
+    versions[i] = parts[i]->_version();
+  }
+  if (!zr_weight_.defined() || ptrs != zr_ptrs_ || versions != zr_versions_) {
+    torch::NoGradGuard no_grad;
+    zr_weight_ = torch::cat({convz->weight, convr->weight}, 0);
+    zr_bias_ = torch::cat({convz->bias, convr->bias}, 0);
+    zr_ptrs_ = ptrs;
+    zr_versions_ = versions;
+  }
+  return {zr_weight_, zr_bias_};
+}
+
 torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<torch::Tensor>& c,
                                    const std::vector<torch::Tensor>& inputs) {
   std::vector<torch::Tensor> parts{h};
@@ -40,8 +68,7 @@ torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<tor
   auto hx = cat_channels(parts, fmt);
   // z and r read the same input: one convolution with both weights (the state dict keeps convz
   // and convr). c[0] is the context term of both gates, c[1] that of q (added once per forward).
-  auto w = torch::cat({convz->weight, convr->weight}, 0);
-  auto b = torch::cat({convz->bias, convr->bias}, 0);
+  const auto [w, b] = zr_weight_and_bias();
   auto zr = torch::conv2d(hx, w, b, 1, 1);
   const bool inplace = !zr.requires_grad();
   zr = inplace ? zr.add_(c[0]).sigmoid_() : torch::sigmoid(zr + c[0]);

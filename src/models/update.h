@@ -6,6 +6,8 @@
 
 #include <torch/torch.h>
 
+#include <array>
+#include <utility>
 #include <vector>
 
 namespace defom::models {
@@ -24,6 +26,16 @@ struct ConvGRUImpl : torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& h, const std::vector<torch::Tensor>& czrq,
                         const std::vector<torch::Tensor>& inputs);
   torch::nn::Conv2d convz{nullptr}, convr{nullptr}, convq{nullptr};
+
+ private:
+  // [convz; convr] stacked: z and r read the same input, so they run as one convolution.
+  std::pair<torch::Tensor, torch::Tensor> zr_weight_and_bias();
+  // Without autograd the stacked weight is kept while convz and convr are unchanged: the same
+  // storage at the same version (loading, optimizer steps, layout or dtype changes all change
+  // one of them). Not a parameter: the state dict keeps convz and convr.
+  torch::Tensor zr_weight_, zr_bias_;
+  std::array<const void*, 4> zr_ptrs_{};
+  std::array<int64_t, 4> zr_versions_{};
 };
 TORCH_MODULE(ConvGRU);
 

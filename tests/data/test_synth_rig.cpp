@@ -12,6 +12,7 @@
 #include "geometry/calib.h"
 #include "geometry/rectify.h"
 #include "io/formats.h"
+#include "synth_util.h"
 
 namespace defom::data {
 namespace {
@@ -31,15 +32,10 @@ TEST(SynthRig, RawPairsRectifyBackToTheRenderedPairs) {
   for (const char* layout : {"sceneflow", "list"}) {
     SCOPED_TRACE(layout);
     TempTree t;
-    SynthOptions o;
-    o.out = t.path("S");
-    o.train = 3;
-    o.test = 2;
+    SynthOptions o = defom::testing::small_synth(t.path("S"), 3, 2, 24, layout);
     o.height = 96;
     o.width = 160;
-    o.max_disp = 24;
     o.seed = 3;
-    o.layout = layout;
     o.rig = true;
     const SynthReport r = generate_synthetic(o);
     EXPECT_EQ(r.files, 5u * (o.layout == "list" ? 3u : 6u) + 1u + 2u * 4u);
@@ -77,8 +73,8 @@ TEST(SynthRig, RawPairsRectifyBackToTheRenderedPairs) {
       const double back = mean_abs_diff(got_l, want, inner);
       const double moved = mean_abs_diff(raw_l, want, inner);
       const double one_px = mean_abs_diff(shifted, want, inner);
-      // Measured: round trip 1.7 and 2.6 against 5.8 and 6.3 for one pixel (the resamplings
-      // blur); the raw views lie 1.6-2.3 of that away.
+      // Measured: round trip 1.3 and 2.4 against 4.6 and 8.8 for one pixel (the resamplings
+      // blur); the raw views lie 2.0 of that away.
       EXPECT_LT(back, 0.5 * one_px)
           << "round trip " << back << ", raw vs rendered " << moved << ", 1 px " << one_px;
       EXPECT_GT(moved, one_px);

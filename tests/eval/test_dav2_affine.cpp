@@ -18,6 +18,7 @@
 #include "io/formats.h"
 #include "models/dpt.h"
 #include "models/fill.h"
+#include "models/ops.h"
 #include "models/padder.h"
 
 namespace fs = std::filesystem;

@@ -8,7 +8,11 @@
 #include "models/corr.h"
 #include "models/dinov2.h"
 #include "models/extractor.h"
+#include "models/kernels/attention_softmax.h"
+#include "models/kernels/norm_act.h"
+#include "models/kernels/row_window_lookup.h"
 #include "models/sync_batchnorm.h"
+#include "models/update.h"
 
 using defom::models::CorrBlock1D;
 
@@ -102,6 +106,43 @@ TEST(LookupKernel, FarAndNonFiniteCentersReadZeros) {
 
 INSTANTIATE_TEST_SUITE_P(Lookups, LookupKernel, ::testing::Values(false, true),
                          [](const auto& info) { return info.param ? "Scale" : "Pyramid"; });
+
+// The kernel against its own ATen fallback (models/kernels/row_window_lookup.h), one window and
+// several per row, centres inside, across both ends and far outside the row; and the fallback
+// is what another dtype gets.
+TEST(RowWindowLookup, KernelMatchesItsATenFallbackForwardAndBackward) {
+  torch::manual_seed(5);
+  const int64_t N = 300, W = 37, radius = 3;
+  for (int64_t S : {1, 4}) {
+    SCOPED_TRACE(S);
+    auto level = torch::randn({N, W});
+    auto center = torch::rand({N, S}) * (W + 16) - 8;  // [-8, W + 8)
+    center.index_put_({0, 0}, -20.0f);                 // wholly left of the row
+    center.index_put_({1, 0}, W + 20.0f);              // wholly right of it
+    auto l1 = level.clone().requires_grad_(), c1 = center.clone().requires_grad_();
+    auto l2 = level.clone().requires_grad_(), c2 = center.clone().requires_grad_();
+    auto mine = defom::models::row_window_lookup(l1, c1, radius);
+    auto want = defom::models::row_window_lookup_aten(l2, c2, radius);
+    ASSERT_EQ(mine.sizes(), want.sizes());
+    EXPECT_LE((mine - want).abs().max().item<float>(), 1e-5f);
+    const int64_t K = 2 * radius + 1;
+    EXPECT_EQ(mine[0].slice(0, 0, K).abs().max().item<float>(), 0.f);
+    EXPECT_EQ(mine[1].slice(0, 0, K).abs().max().item<float>(), 0.f);
+    auto g = torch::randn_like(mine);
+    (mine * g).sum().backward();
+    (want * g).sum().backward();
+    // grid_sample's normalised coordinates round-trip through [-1, 1]: ~2 eps * W px of tap
+    // position, so ~1e-5 of the level's gradient (measured 3.7e-6 and 1.7e-6 of it).
+    const float gl = (l1.grad() - l2.grad()).abs().max().item<float>();
+    const float gc = (c1.grad() - c2.grad()).abs().max().item<float>();
+    const float sl = l2.grad().abs().max().item<float>(), sc = c2.grad().abs().max().item<float>();
+    EXPECT_LE(gl, 1e-5f * sl) << gl << " of " << sl;
+    EXPECT_LE(gc, 1e-6f * sc) << gc << " of " << sc;
+  }
+  auto ld = torch::randn({4, 9}, torch::kFloat64), cd = torch::rand({4, 1}, torch::kFloat64) * 9;
+  EXPECT_TRUE(torch::equal(defom::models::row_window_lookup(ld, cd, 2),
+                           defom::models::row_window_lookup_aten(ld, cd, 2)));
+}
 
 struct NormCase {
   std::string norm;
@@ -210,3 +251,29 @@ TEST(AttentionSoftmax, MatchesATen) {
 }
 
 }  // namespace
+
+// The GRU's stacked z/r weight is built once for inference and rebuilt when convz or convr
+// change: in place (an optimizer step, load_state_dict) or replaced (layout, dtype).
+TEST(ConvGRU, StackedGateWeightFollowsTheParameters) {
+  torch::manual_seed(11);
+  defom::models::ConvGRU gru(8, 4);
+  const auto h = torch::randn({1, 8, 5, 6}), x = torch::randn({1, 4, 5, 6});
+  const std::vector<torch::Tensor> c{torch::randn({1, 16, 5, 6}), torch::randn({1, 8, 5, 6})};
+  // With autograd the weights are concatenated on every call: the reference for the cache.
+  auto fresh = [&] {
+    torch::AutoGradMode on(true);
+    return gru->forward(h, c, {x}).detach();
+  };
+  torch::NoGradGuard no_grad;
+  const auto a = gru->forward(h, c, {x});
+  EXPECT_TRUE(torch::equal(a, gru->forward(h, c, {x})));
+  EXPECT_LE((a - fresh()).abs().max().item<float>(), 1e-6f);
+  gru->convz->weight.add_(0.05);
+  const auto b = gru->forward(h, c, {x});
+  EXPECT_GT((b - a).abs().max().item<float>(), 1e-3f);
+  EXPECT_LE((b - fresh()).abs().max().item<float>(), 1e-6f);
+  gru->convr->bias.set_data(gru->convr->bias + 0.1);
+  const auto d = gru->forward(h, c, {x});
+  EXPECT_GT((d - b).abs().max().item<float>(), 1e-3f);
+  EXPECT_LE((d - fresh()).abs().max().item<float>(), 1e-6f);
+}
