@@ -11,12 +11,12 @@ namespace defom::models {
 
 namespace nn = torch::nn;
 
-torch::nn::AnyModule make_norm(const std::string& norm_fn, int64_t c) {
+Norm make_norm(const std::string& norm_fn, int64_t c) {
   // SyncBatchNorm2d is BatchNorm2d until a process group is attached (distributed training).
-  if (norm_fn == "batch") return nn::AnyModule(SyncBatchNorm2d(c));
-  if (norm_fn == "instance") return nn::AnyModule(nn::InstanceNorm2d(c));
-  if (norm_fn == "group") return nn::AnyModule(nn::GroupNorm(nn::GroupNormOptions(c / 8, c)));
-  if (norm_fn == "none") return nn::AnyModule(nn::Identity());
+  if (norm_fn == "batch") return Norm(nn::AnyModule(SyncBatchNorm2d(c)));
+  if (norm_fn == "instance") return Norm(nn::AnyModule(nn::InstanceNorm2d(c)));
+  if (norm_fn == "group") return Norm(nn::AnyModule(nn::GroupNorm(nn::GroupNormOptions(c / 8, c))));
+  if (norm_fn == "none") return Norm(nn::AnyModule(nn::Identity()));
   throw std::invalid_argument("unknown norm_fn '" + norm_fn + "' (batch, group, instance, none)");
 }
 
@@ -76,7 +76,7 @@ ResidualBlockImpl::ResidualBlockImpl(int64_t in, int64_t planes, const std::stri
     // The reference registers norm3 itself and again as downsample.1 (one module, two keys).
     downsample = nn::Sequential();
     downsample->push_back(nn::Conv2d(nn::Conv2dOptions(in, planes, 1).stride(stride)));
-    downsample->push_back(norm3);
+    downsample->push_back(norm3.module());
     register_module("downsample", downsample);
   }
 }

@@ -12,11 +12,12 @@
 
 #include "models/dinov2.h"
 #include "models/dpt.h"
+#include "models/kernels/norm_act.h"
 
 namespace defom::models {
 
 // batch | group | instance | none, as the reference's norm_fn.
-torch::nn::AnyModule make_norm(const std::string& norm_fn, int64_t channels);
+Norm make_norm(const std::string& norm_fn, int64_t channels);
 
 // conv3x3 -> norm1 -> ReLU. norm2 (and norm3 when in != out) exist in the reference but are
 // unused; they are kept so state dicts match.
@@ -24,7 +25,7 @@ struct ConvBlockImpl : torch::nn::Module {
   ConvBlockImpl(int64_t in, int64_t out, const std::string& norm_fn, int64_t stride = 1);
   torch::Tensor forward(const torch::Tensor& x);
   torch::nn::Conv2d conv{nullptr};
-  torch::nn::AnyModule norm1, norm2, norm3;
+  Norm norm1, norm2, norm3;
 };
 TORCH_MODULE(ConvBlock);
 
@@ -32,7 +33,7 @@ struct ResidualBlockImpl : torch::nn::Module {
   ResidualBlockImpl(int64_t in, int64_t planes, const std::string& norm_fn, int64_t stride = 1);
   torch::Tensor forward(const torch::Tensor& x);
   torch::nn::Conv2d conv1{nullptr}, conv2{nullptr};
-  torch::nn::AnyModule norm1, norm2, norm3;
+  Norm norm1, norm2, norm3;
   torch::nn::Sequential downsample{nullptr};  // 1x1 conv + norm3 (the same module) when needed
 };
 TORCH_MODULE(ResidualBlock);
@@ -44,7 +45,7 @@ struct BasicEncoderImpl : torch::nn::Module {
   // x: both images batch-concatenated; dfeat: their fused DPT maps (undefined without CFE).
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& dfeat);
   torch::nn::Conv2d conv1{nullptr}, conv2{nullptr};
-  torch::nn::AnyModule norm1;
+  Norm norm1;
   torch::nn::Sequential layer1{nullptr}, layer2{nullptr}, layer3{nullptr};
   ConvBlock convd{nullptr};
 };
@@ -60,7 +61,7 @@ struct MultiBasicEncoderImpl : torch::nn::Module {
                                                   int num_layers);
   torch::Tensor drop_path(const torch::Tensor& x) const;
   double drop_path_rate;
-  torch::nn::AnyModule norm1;
+  Norm norm1;
   torch::nn::Conv2d conv1{nullptr};
   torch::nn::Sequential layer1{nullptr}, layer2{nullptr}, layer3{nullptr}, layer4{nullptr},
       layer5{nullptr};

@@ -172,8 +172,12 @@ TEST_P(NormActKernel, ChannelsLastFastPathMatchesATen) {
     expected = norm.forward(x.to(c.dtype).to(torch::kFloat32));
     if (c.relu) expected = torch::relu(expected);
   }
+  // The kind was resolved at construction, and the fused kernel ran: in place.
+  EXPECT_TRUE(c.norm == "batch" ? norm.batch() != nullptr : norm.instance() != nullptr);
   torch::InferenceMode im;
-  auto got = defom::models::norm_act(norm, x.to(c.dtype), c.relu);
+  auto input = x.to(c.dtype);
+  auto got = defom::models::norm_act(norm, input, c.relu);
+  EXPECT_EQ(got.data_ptr(), input.data_ptr()) << "not the in-place kernel";
   EXPECT_TRUE(got.is_contiguous(torch::MemoryFormat::ChannelsLast));
   EXPECT_EQ(got.scalar_type(), c.dtype);
   // bf16 output rounding: half an ulp, 2^-9 relative.

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <utility>
 #include <vector>
 
 #include "models/sync_batchnorm.h"
@@ -80,13 +81,18 @@ void instance_stats_cl(const T* x, int64_t B, int64_t HW, int64_t C, double eps,
 
 }  // namespace
 
-torch::Tensor norm_act(nn::AnyModule& norm, torch::Tensor x, bool relu) {
+Norm::Norm(nn::AnyModule module)
+    : module_(std::move(module)),
+      instance_(module_.ptr()->as<nn::InstanceNorm2d>()),
+      batch_(module_.ptr()->as<SyncBatchNorm2d>()) {}
+
+torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
   const bool fast = x.dim() == 4 &&
                     (x.scalar_type() == torch::kFloat32 || x.scalar_type() == torch::kBFloat16) &&
                     x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
                     !(torch::GradMode::is_enabled() && x.requires_grad());
-  auto* in = norm.ptr()->as<nn::InstanceNorm2d>();
-  auto* bn = norm.ptr()->as<SyncBatchNorm2d>();
+  auto* in = norm.instance();
+  auto* bn = norm.batch();
   const bool fast_in = fast && in && !in->options.affine() && !in->options.track_running_stats();
   const bool fast_bn =
       fast && bn && !bn->is_training() && bn->options.track_running_stats() && bn->options.affine();

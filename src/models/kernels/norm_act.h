@@ -6,12 +6,34 @@
 
 namespace defom::models {
 
+class SyncBatchNorm2dImpl;
+
+// A normalisation layer of the encoders (the reference's norm_fn: batch, group, instance or
+// none) with its kind resolved once, at construction, so that norm_act dispatches without
+// casting on every forward. Copies share the module.
+class Norm {
+ public:
+  Norm() = default;
+  explicit Norm(torch::nn::AnyModule module);
+  const torch::nn::AnyModule& module() const { return module_; }
+  std::shared_ptr<torch::nn::Module> ptr() const { return module_.ptr(); }
+  torch::Tensor forward(const torch::Tensor& x) { return module_.forward(x); }
+  // The module when it is of that kind, else null (owned by module()).
+  torch::nn::InstanceNorm2dImpl* instance() const { return instance_; }
+  SyncBatchNorm2dImpl* batch() const { return batch_; }
+
+ private:
+  torch::nn::AnyModule module_;
+  torch::nn::InstanceNorm2dImpl* instance_ = nullptr;
+  SyncBatchNorm2dImpl* batch_ = nullptr;
+};
+
 // norm(x) followed by a ReLU when `relu`. Without autograd, on a channels-last float32 or bf16
 // tensor and an instance norm (no affine, no running statistics) or an eval-mode batch norm
 // (SyncBatchNorm2d with running statistics and affine), this runs a fused kernel that
 // overwrites x (the callers pass fresh convolution outputs): ATen's instance norm returns NCHW
 // from channels-last input, which made every following convolution reorder its input.
 // Otherwise the module's own forward (ATen), then torch::relu.
-torch::Tensor norm_act(torch::nn::AnyModule& norm, torch::Tensor x, bool relu);
+torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu);
 
 }  // namespace defom::models
