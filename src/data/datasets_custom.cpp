@@ -133,17 +133,8 @@ std::unique_ptr<StereoDataset> make_custom_dataset(const std::string& name,
   // read by the camera's parser (geometry/calib.h), whose doffs = cx1 - cx0 is subtracted.
   double fx = cfg.fx, baseline = cfg.baseline, doffs = 0.0;
   if (enc == DispEncoding::Depth && !cfg.calib.empty()) {
-    geom::StereoCalibration c;
-    try {
-      c = geom::load_calibration(cfg.calib);
-    } catch (const std::exception& e) {
-      fail(name, std::string("calib: ") + e.what());
-    }
-    if (!(c.rectified.fx > 0) || !(c.rectified.baseline_m > 0))
-      fail(name, "calib: " + cfg.calib +
-                     " has no rectified rig (a dataset's images are rectified: give P1/P2, a "
-                     "KITTI or a Middlebury calibration)");
-    fx = c.rectified.fx, baseline = c.rectified.baseline_m, doffs = c.rectified.doffs();
+    const geom::RectifiedIntrinsics r = detail::load_rectified_rig(name, cfg.calib, "calib");
+    fx = r.fx, baseline = r.baseline_m, doffs = r.doffs();
   }
   for (SampleFiles& s : samples) {
     if (enc == DispEncoding::Depth) {

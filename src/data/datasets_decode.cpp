@@ -326,17 +326,7 @@ void check_size(const SampleFiles& f, const cv::Mat& ref, const std::string& ref
 // (geometry/calib.h); where the file gives an image size it must be the images'.
 geom::RectifiedIntrinsics sample_rig(const SampleFiles& f, const cv::Mat& left) {
   const std::string ds = dataset_of(f);
-  geom::StereoCalibration c;
-  try {
-    c = geom::load_calibration(f.calib);
-  } catch (const geom::CalibError& e) {
-    fail(ds, e.what());  // names the file and the key
-  } catch (const cv::Exception& e) {
-    fail(ds, f.calib + ": " + e.what());
-  }
-  const geom::RectifiedIntrinsics& r = c.rectified;
-  if (!(r.fx > 0) || !(r.baseline_m > 0))
-    fail(ds, f.calib + ": not the calibration of a rectified pair (no rectified projections)");
+  const geom::RectifiedIntrinsics r = detail::load_rectified_rig(ds, f.calib);
   if (!r.size.empty() && r.size != left.size()) {
     fail(ds, f.calib + ": calibrated for " + std::to_string(r.size.width) + "x" +
                  std::to_string(r.size.height) + " images but " + f.left + " is " + size_str(left));

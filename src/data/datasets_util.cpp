@@ -17,6 +17,24 @@ void fail(const std::string& dataset, const std::string& what) {
   throw DatasetError(dataset + ": " + what);
 }
 
+geom::RectifiedIntrinsics load_rectified_rig(const std::string& dataset, const std::string& path,
+                                             const std::string& key) {
+  const std::string prefix = key.empty() ? "" : key + ": ";
+  geom::StereoCalibration c;
+  try {
+    c = geom::load_calibration(path);
+  } catch (const geom::CalibError& e) {
+    fail(dataset, prefix + e.what());  // names the file and the key
+  } catch (const cv::Exception& e) {
+    fail(dataset, prefix + path + ": " + e.what());
+  }
+  if (!(c.rectified.fx > 0) || !(c.rectified.baseline_m > 0))
+    fail(dataset, prefix + path +
+                      " has no rectified rig (a dataset's images are rectified: give P1/P2, a "
+                      "KITTI or a Middlebury calibration)");
+  return c.rectified;
+}
+
 std::unique_ptr<StereoDataset> make_list(const std::string& name, bool sparse,
                                          std::vector<SampleFiles> samples) {
   return std::make_unique<ListDataset>(name, sparse, std::move(samples));

@@ -11,6 +11,12 @@ namespace defom::data::detail {
 
 [[noreturn]] void fail(const std::string& dataset, const std::string& what);
 
+// The rectified rig of calibration file `path` (geometry/calib.h), for a dataset's rectified
+// images: a DatasetError naming `dataset`, `key` (the config key, or "") and the file when it
+// cannot be read or describes no rectified pair.
+geom::RectifiedIntrinsics load_rectified_rig(const std::string& dataset, const std::string& path,
+                                             const std::string& key = "");
+
 // A ListDataset of the samples, in the order given.
 std::unique_ptr<StereoDataset> make_list(const std::string& name, bool sparse,
                                          std::vector<SampleFiles> samples);

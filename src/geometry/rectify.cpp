@@ -97,9 +97,9 @@ Rectifier::Rectifier(const StereoCalibration& calib, cv::Size image_size, double
     cv::initUndistortRectifyMap(calib.K1, calib.D1, R1, P1k, image_size, CV_32FC1, map1x_, map1y_);
     cv::initUndistortRectifyMap(calib.K2, calib.D2, R2, P2k, image_size, CV_32FC1, map2x_, map2y_);
   }
-  // Raw pixel -> rectified position (the inverses of map1 and map2).
+  // Raw left pixel -> rectified left position (the inverse of map1).
   raw_to_rect_ = raw_to_rectified(calib, true, R1, P1, image_size);
-  raw_to_rect_right_ = raw_to_rectified(calib, false, R2, P2, image_size);
+  calib_ = calib;  // the right camera's inverse map is built only by unrectify()
 }
 
 void Rectifier::rectify(const cv::Mat& left, const cv::Mat& right, cv::Mat& left_rect,
@@ -135,8 +135,9 @@ void Rectifier::unrectify(const cv::Mat& left_rect, const cv::Mat& right_rect, c
   }
   cv::remap(left_rect, left_raw, raw_to_rect_, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_CONSTANT,
             cv::Scalar());
-  cv::remap(right_rect, right_raw, raw_to_rect_right_, cv::noArray(), cv::INTER_LINEAR,
-            cv::BORDER_CONSTANT, cv::Scalar());
+  const cv::Mat right_map = raw_to_rectified(calib_, false, R2_, P2_, size_);
+  cv::remap(right_rect, right_raw, right_map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_CONSTANT,
+            cv::Scalar());
 }
 
 cv::Mat Rectifier::depth_to_raw_left(const cv::Mat& depth_rect) const {

@@ -37,7 +37,8 @@ class Rectifier {
   // The inverse of rectify(): the raw, distorted images the rig would take of a rectified pair
   // (bilinear; raw pixels whose rays leave the rectified view are 0). For example data and tests:
   // a rectified synthetic pair becomes the raw pair of this calibration. Pass-through rigs
-  // return the images themselves.
+  // return the images themselves. Builds the right camera's inverse map on each call (example
+  // data only: defom_infer never needs it).
   void unrectify(const cv::Mat& left_rect, const cv::Mat& right_rect, cv::Mat& left_raw,
                  cv::Mat& right_raw) const;
 
@@ -58,7 +59,8 @@ class Rectifier {
   RectifiedIntrinsics intr_;
   cv::Mat R1_, R2_, P1_, P2_;
   cv::Mat map1x_, map1y_, map2x_, map2y_;
-  cv::Mat raw_to_rect_, raw_to_rect_right_;
+  cv::Mat raw_to_rect_;
+  StereoCalibration calib_;  // raw rigs: for unrectify()'s right-camera map
 };
 
 }  // namespace defom::geom
