@@ -19,7 +19,7 @@ int main(int argc, char** argv) {
       "--loader N: N batches of the real training loader (train.* data, crop, workers)"};
   defom::ConfigOptions config_opts;
   defom::add_config_options(app, config_opts);
-  defom::eval::BenchOptions opts;
+  defom::tools::BenchOptions opts;
   std::vector<std::string> sizes;
   int threads = 0;
   bool train = false;
@@ -54,11 +54,11 @@ int main(int argc, char** argv) {
       }
     }
     if (loader_batches > 0) {
-      defom::train::run_loader_benchmark(cfg, loader_batches, std::cout);
+      defom::tools::run_loader_benchmark(cfg, loader_batches, std::cout);
       if (!train) return 0;
     }
     if (train) {
-      defom::train::TrainBenchOptions t;
+      defom::tools::TrainBenchOptions t;
       if (!sizes.empty()) std::tie(t.height, t.width) = opts.sizes.front();
       if (app.count("--batch")) t.batch = opts.batch;
       // --iters / --scale-iters count here as the training iterations.
@@ -69,10 +69,10 @@ int main(int argc, char** argv) {
       t.channels_last = cfg.train.channels_last && app.count("--nchw") == 0;
       t.bn_mode = cfg.train.bn_mode == "frozen" ? "frozen" : "train";
       t.measure_peak = opts.measure_peak;
-      defom::train::run_train_benchmark(cfg.model, t, std::cout);
+      defom::tools::run_train_benchmark(cfg.model, t, std::cout);
       return 0;
     }
-    defom::eval::run_benchmark(cfg.model, opts, std::cout);
+    defom::tools::run_benchmark(cfg.model, opts, std::cout);
   } catch (const std::exception& e) {
     std::cerr << "defom_bench: error: " << e.what() << "\n";
     return 1;

@@ -8,12 +8,12 @@
 #include <iostream>
 
 #include "data/datasets.h"
-#include "tools/demo.h"
 #include "eval/evaluate.h"
 #include "eval/visualize.h"
 #include "io/config_cli.h"
 #include "io/formats.h"
 #include "models/runtime.h"
+#include "tools/demo.h"
 #include "util/atomic_file.h"
 
 int main(int argc, char** argv) {
@@ -46,23 +46,23 @@ int main(int argc, char** argv) {
     defom::models::configure_runtime(threads);
     namespace fs = std::filesystem;
     fs::create_directories(out);
-    auto pair = defom::eval::load_real_pair(left, right, gt, scale);
+    auto pair = defom::tools::load_real_pair(left, right, gt, scale);
     const std::string real_name = fs::path(left).stem().string();
-    auto protocol = defom::eval::real_pair_protocol(real_name);
+    auto protocol = defom::tools::real_pair_protocol(real_name);
     std::shared_ptr<defom::data::StereoDataset> synth;
     if (!no_synthetic) synth = defom::data::make_eval_dataset("things", cfg.data);
-    std::vector<defom::eval::DemoRow> rows;
+    std::vector<defom::tools::DemoRow> rows;
     nlohmann::json doc_json;
     const float max_disp = defom::eval::auto_max_disparity(pair.gt, pair.gt > 0);
     cv::Mat valid = defom::eval::valid_mask(pair.gt, {}, protocol);
     for (size_t i = 0; i < ckpts.size(); ++i) {
       const std::string name = i < names.size() ? names[i] : fs::path(ckpts[i]).stem().string();
-      defom::eval::PredictorOptions popts;
+      defom::infer::PredictorOptions popts;
       popts.ckpt = ckpts[i];
       popts.iters = cfg.eval.valid_iters;
       popts.scale_iters = cfg.eval.scale_iters;
-      defom::eval::Predictor predictor(cfg.model, popts);
-      defom::eval::DemoRow row;
+      defom::infer::Predictor predictor(cfg.model, popts);
+      defom::tools::DemoRow row;
       row.name = name;
       if (synth) {
         defom::eval::EvaluateOptions eo;
@@ -84,8 +84,8 @@ int main(int argc, char** argv) {
                                    valid, {}, eopts);
       rows.push_back(std::move(row));
     }
-    auto sgbm = defom::eval::sgbm_disparity(pair, static_cast<int>(max_disp * 1.25) + 16);
-    defom::eval::DemoRow srow;
+    auto sgbm = defom::tools::sgbm_disparity(pair, static_cast<int>(max_disp * 1.25) + 16);
+    defom::tools::DemoRow srow;
     srow.name = "OpenCV StereoSGBM";
     // SGBM leaves holes; they are scored as its 0 output (no invalid-pixel discount).
     srow.real = defom::eval::evaluate_image(sgbm, pair.gt, {}, protocol, {}, real_name);
@@ -96,8 +96,8 @@ int main(int argc, char** argv) {
     defom::eval::write_disparity_png_color(out + "/" + real_name + "_gt_disp.png", pair.gt,
                                            max_disp, pair.gt > 0);
     defom::io::write_image_rgb(out + "/" + real_name + "_left.png", pair.left);
-    const auto table =
-        defom::eval::demo_table(rows, real_name + " (x" + std::to_string(scale).substr(0, 4) + ")");
+    const auto table = defom::tools::demo_table(
+        rows, real_name + " (x" + std::to_string(scale).substr(0, 4) + ")");
     doc_json["table"] = table;
     defom::util::write_file_atomic(out + "/results.json", doc_json.dump(2) + "\n");
     std::cout << "\n" << table << "\nPNGs and results.json in " << out << "/\n";

@@ -20,7 +20,7 @@ int main(int argc, char** argv) {
       "Anything V2 depth alone, scale/shift aligned), --sweep (the Table-3 ablation table)."};
   defom::ConfigOptions config_opts;
   defom::add_config_options(app, config_opts);
-  defom::eval::PredictorOptions popts;
+  defom::infer::PredictorOptions popts;
   defom::eval::EvalRunOptions ropts;
   defom::eval::SubmitRunOptions sopts;
   std::vector<std::string> datasets, sweep_tables;
@@ -165,7 +165,7 @@ int main(int argc, char** argv) {
 
     popts.iters = valid_iters >= 0 ? valid_iters : cfg.eval.valid_iters;
     popts.scale_iters = scale_iters >= 0 ? scale_iters : cfg.eval.scale_iters;
-    defom::eval::Predictor predictor(cfg.model, popts);
+    defom::infer::Predictor predictor(cfg.model, popts);
     if (submit) {
       sopts.datasets = names;
       sopts.res = mres;

@@ -18,8 +18,8 @@ int main(int argc, char** argv) {
   defom::ConfigOptions config_opts;
   defom::add_config_options(app, config_opts);
   std::string left, right;
-  defom::eval::PredictorOptions popts;
-  defom::eval::InferOptions iopts;
+  defom::infer::PredictorOptions popts;
+  defom::infer::InferOptions iopts;
   iopts.out = "results/infer";
   int threads = 0;
   bool no_png = false;
@@ -70,13 +70,13 @@ int main(int argc, char** argv) {
     defom::models::configure_runtime(threads);
     iopts.write_png = !no_png;
     iopts.camera = cfg.camera;
-    auto pairs = defom::eval::expand_pairs(left, right);
-    defom::eval::Predictor predictor(cfg.model, popts);
+    auto pairs = defom::infer::expand_pairs(left, right);
+    defom::infer::Predictor predictor(cfg.model, popts);
     std::cerr << "defom_infer: " << cfg.model.dinov2_encoder << " model, "
               << predictor.model()->count_parameters(true) / 1e6 << "M trainable parameters, "
               << pairs.size() << " pair(s), " << popts.iters << " iterations (" << popts.scale_iters
               << " scale updates)\n";
-    defom::eval::run_inference(predictor, pairs, iopts, std::cerr);
+    defom::infer::run_inference(predictor, pairs, iopts, std::cerr);
   } catch (const std::exception& e) {
     std::cerr << "defom_infer: error: " << e.what() << "\n";
     return 1;

@@ -259,6 +259,13 @@ cv::Mat crop(const cv::Mat& m, int x, int y, int w, int h) {
   return m(cv::Rect(x, y, w, h)).clone();
 }
 
+void record_scale(AugmentTrace* trace, double sx, double sy) {
+  if (!trace) return;
+  trace->scaled = true;
+  trace->scale_x = sx;
+  trace->scale_y = sy;
+}
+
 void check_crop_fits(const Work& w, const AugmentParams& p, const std::string& file) {
   if (w.l.rows < p.crop_size[0] || w.l.cols < p.crop_size[1])
     throw DatasetError(file + ": image " + size_str(w.l) + " is smaller than the crop " +
@@ -359,11 +366,7 @@ StereoSample run_dense(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace* 
     cv::resize(w.r, w.r, cv::Size(), sx, sy, cv::INTER_LINEAR);
     w.disp = resized(w.disp, sx, sy, sx);
     w.disp_r = resized(w.disp_r, sx, sy, sx);
-    if (trace) {
-      trace->scaled = true;
-      trace->scale_x = sx;
-      trace->scale_y = sy;
-    }
+    record_scale(trace, sx, sy);
   }
 
   // 4. flips
@@ -421,11 +424,7 @@ StereoSample run_sparse(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace*
       w.disp_r = resize_sparse_disp(w.disp_r, w.valid_r, sx, sy, &vr, w.l.size());
       w.valid_r = vr;
     }
-    if (trace) {
-      trace->scaled = true;
-      trace->scale_x = sx;
-      trace->scale_y = sy;
-    }
+    record_scale(trace, sx, sy);
   }
 
   // 4. flips

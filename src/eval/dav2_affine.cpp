@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstring>
 #include <filesystem>
 #include <iomanip>
 #include <sstream>
@@ -14,10 +13,7 @@
 #include "infer/predictor.h"
 #include "io/checkpoint.h"
 #include "io/formats.h"
-#include "models/dpt.h"
 #include "models/fill.h"
-#include "models/ops.h"
-#include "models/padder.h"
 #include "models/weights.h"
 #include "util/atomic_file.h"
 
@@ -303,38 +299,12 @@ Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options
   c.use_defom_feature = false;
   c.scale_update = false;
   model_ = models::DEFOMStereo(c);
-  auto& da = *model_->defomencoder->depth_anything;
   if (opts.fill_deterministic) {
     models::fill_deterministic(*model_);
     weights_ = "fill-deterministic";
   } else if (!opts.ckpt.empty()) {
     // Only the DAv2 entries of the checkpoint matter (any variant's other parts are ignored).
-    const std::string prefix = "defomencoder.depth_anything.";
-    io::StateDict kept;
-    for (auto& [key, value] : io::load_state_dict(opts.ckpt)) {
-      if (key.rfind(prefix, 0) == 0 && key.rfind(prefix + "depth_feat.", 0) != 0) {
-        kept.emplace_back(key.substr(prefix.size()), value);
-      }
-    }
-    if (kept.empty()) {
-      throw io::CheckpointError(opts.ckpt +
-                                ": no defomencoder.depth_anything.* weights (a checkpoint of a "
-                                "variant without Depth Anything V2?)");
-    }
-    // Checked before anything is copied (a refused checkpoint leaves the model as it was).
-    auto report = models::check_state_dict(da, kept, /*strict=*/false, opts.ckpt);
-    if (opts.strict && !report.missing.empty()) {
-      std::string keys;
-      for (size_t i = 0; i < report.missing.size() && i < 8; ++i)
-        keys += "\n    " + prefix + report.missing[i];
-      if (report.missing.size() > 8)
-        keys += "\n    ... and " + std::to_string(report.missing.size() - 8) + " more";
-      throw io::CheckpointError(opts.ckpt +
-                                ": the checkpoint lacks DAv2 key(s) (a variant "
-                                "without depth_head?):" +
-                                keys);
-    }
-    models::load_state_dict(da, kept, /*strict=*/false, opts.ckpt);
+    models::load_dav2_from_checkpoint(model_, opts.ckpt, opts.strict);
     weights_ = opts.ckpt;
   } else {
     if (!fs::exists(cfg.dav2_checkpoint)) {
@@ -351,40 +321,15 @@ Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options
 
 torch::Tensor Dav2DepthPredictor::predict(const torch::Tensor& left,
                                           const torch::Tensor& right) const {
-  if (left.sizes() != right.sizes()) {
-    throw std::invalid_argument("left and right images differ in size");
-  }
-  const int64_t h = left.size(2), w = left.size(3);
-  if (h < 32 || w < 32) {
-    throw std::invalid_argument("image " + std::to_string(w) + "x" + std::to_string(h) +
-                                " is too small (minimum 32x32)");
-  }
-  torch::InferenceMode guard;
-  models::InputPadder padder(h, w, 32);
-  const auto l = padder.pad(left), r = padder.pad(right);
-  const int64_t ph = l.size(2), pw = l.size(3);
-  // As DEFOMStereo::forward: ImageNet normalisation, then the DAv2 sizes of the padded input.
-  const auto fmt =
-      model_->channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
-  const auto ln = ((l - model_->img_mean) / model_->img_std).contiguous(fmt);
-  const auto rn = ((r - model_->img_mean) / model_->img_std).contiguous(fmt);
-  auto out = model_->defomencoder->forward(
-      ln, rn, models::danv2_io_size(ph, pw, model_->cfg.n_downsample), nullptr);
-  return padder.unpad(models::resize_bilinear_ac(out.idepth, ph, pw));
+  return infer::predict_padded(left, right, 32, [this](const auto& l, const auto& r) {
+    return model_->relative_depth(l, r);
+  });
 }
 
 cv::Mat Dav2DepthPredictor::predict(const cv::Mat& left, const cv::Mat& right,
                                     const std::string& name) const {
-  const std::string where = name.empty() ? "" : name + ": ";
-  if (left.empty() || right.empty()) throw std::invalid_argument(where + "empty image");
-  if (left.size() != right.size()) {
-    throw std::invalid_argument(where + "left and right images differ in size");
-  }
-  try {
-    return tensor_to_mat(predict(image_to_tensor(left), image_to_tensor(right)));
-  } catch (const std::invalid_argument& e) {
-    throw std::invalid_argument(where + e.what());
-  }
+  return infer::predict_images(left, right, name,
+                               [this](const auto& l, const auto& r) { return predict(l, r); });
 }
 
 // ---- datasets ----------------------------------------------------------------------------
@@ -404,7 +349,7 @@ Dav2Accumulator evaluate_dav2_dataset(const Dav2DepthPredictor& predictor,
       const auto s = dataset.load(i);
       if (s.disp.empty())
         throw data::DatasetError(files.left + ": no ground truth to evaluate against");
-      const auto lt = image_to_tensor(s.left), rt = image_to_tensor(s.right);
+      const auto lt = infer::image_to_tensor(s.left), rt = infer::image_to_tensor(s.right);
       const auto t0 = std::chrono::steady_clock::now();
       torch::Tensor d;
       try {
@@ -414,7 +359,7 @@ Dav2Accumulator evaluate_dav2_dataset(const Dav2DepthPredictor& predictor,
       }
       const double secs =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      const cv::Mat idepth = tensor_to_mat(d);
+      const cv::Mat idepth = infer::tensor_to_mat(d);
       cv::Mat aligned;
       const auto r = evaluate_dav2_image(idepth, s.disp, s.valid, protocol, files.left,
                                          save_dir.empty() ? nullptr : &aligned);

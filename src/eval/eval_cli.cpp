@@ -18,7 +18,7 @@ std::string parse_middlebury_res(const std::string& res) {
   throw std::invalid_argument("--res '" + res + "': expected full, half or quarter (or F, H, Q)");
 }
 
-nlohmann::json model_json(const Predictor& predictor, const ModelConfig& cfg) {
+nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg) {
   return {{"encoder", cfg.dinov2_encoder},
           {"trainable_parameters", predictor.model()->count_parameters(true)},
           {"parameters", predictor.model()->count_parameters(false)},
@@ -30,7 +30,7 @@ nlohmann::json model_json(const Predictor& predictor, const ModelConfig& cfg) {
           {"scale_update", cfg.scale_update}};
 }
 
-nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
+nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& cfg,
                               const EvalRunOptions& opts, std::ostream& log) {
   nlohmann::json doc;
   doc["model"] = model_json(predictor, cfg.model);
@@ -96,7 +96,7 @@ nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
   return doc;
 }
 
-nlohmann::json run_submission(const Predictor& predictor, const Config& cfg,
+nlohmann::json run_submission(const infer::Predictor& predictor, const Config& cfg,
                               const SubmitRunOptions& opts, std::ostream& log) {
   if (opts.out_dir.empty()) throw std::invalid_argument("--submit needs --out DIR");
   if (opts.datasets.empty()) throw std::invalid_argument("--submit needs --dataset");

@@ -29,10 +29,10 @@ struct EvalRunOptions {
 std::string parse_middlebury_res(const std::string& res);
 
 // The JSON document's "model" entry: encoder, ablation switches, parameter counts, iterations.
-nlohmann::json model_json(const Predictor& predictor, const ModelConfig& cfg);
+nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg);
 
 // Evaluates each dataset in turn; returns the JSON document (also written to json_out).
-nlohmann::json run_evaluation(const Predictor& predictor, const Config& cfg,
+nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& cfg,
                               const EvalRunOptions& opts, std::ostream& log);
 
 struct SubmitRunOptions {
@@ -51,7 +51,7 @@ struct SubmitRunOptions {
 // into out_dir (submission.h formats; KITTI 2012 and 2015 share disp_0/ and so cannot go into
 // one folder together: std::invalid_argument). Progress line per image. Returns the JSON
 // document (also written to json_out).
-nlohmann::json run_submission(const Predictor& predictor, const Config& cfg,
+nlohmann::json run_submission(const infer::Predictor& predictor, const Config& cfg,
                               const SubmitRunOptions& opts, std::ostream& log);
 
 }  // namespace defom::eval

@@ -32,7 +32,7 @@ std::string scene_of(const data::SampleFiles& f) {
 }
 
 // Model-only timing: the tensors are built before the clock starts.
-cv::Mat predict_timed(const Predictor& predictor, const data::StereoSample& s,
+cv::Mat predict_timed(const infer::Predictor& predictor, const data::StereoSample& s,
                       const std::string& name, double* seconds) {
   if (s.left.empty() || s.right.empty()) throw std::invalid_argument(name + ": empty image");
   if (s.left.size() != s.right.size()) {
@@ -41,7 +41,8 @@ cv::Mat predict_timed(const Predictor& predictor, const data::StereoSample& s,
                                 std::to_string(s.right.cols) + "x" + std::to_string(s.right.rows) +
                                 " (a rectified pair has equal sizes)");
   }
-  const torch::Tensor left = image_to_tensor(s.left), right = image_to_tensor(s.right);
+  const torch::Tensor left = infer::image_to_tensor(s.left),
+                      right = infer::image_to_tensor(s.right);
   torch::Tensor out;
   try {
     const auto t0 = Clock::now();
@@ -50,7 +51,7 @@ cv::Mat predict_timed(const Predictor& predictor, const data::StereoSample& s,
   } catch (const std::invalid_argument& e) {
     throw std::invalid_argument(name + ": " + e.what());
   }
-  return tensor_to_mat(out);
+  return infer::tensor_to_mat(out);
 }
 
 }  // namespace
@@ -216,8 +217,9 @@ std::string confidence_markdown_table(const std::vector<std::string>& names,
   return o.str();
 }
 
-EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDataset& dataset,
-                                const Protocol& protocol, const EvaluateOptions& opts) {
+EvaluateResult evaluate_dataset(const infer::Predictor& predictor,
+                                const data::StereoDataset& dataset, const Protocol& protocol,
+                                const EvaluateOptions& opts) {
   EvaluateResult result(protocol);
   const size_t n = opts.limit >= 0
                        ? std::min<size_t>(dataset.size(), static_cast<size_t>(opts.limit))
@@ -399,7 +401,7 @@ nlohmann::json SubmissionResult::to_json() const {
   return j;
 }
 
-SubmissionResult write_submission_dataset(const Predictor& predictor,
+SubmissionResult write_submission_dataset(const infer::Predictor& predictor,
                                           const data::StereoDataset& dataset,
                                           const SubmissionOptions& opts) {
   if (opts.out_dir.empty()) throw std::invalid_argument("submission: no output folder given");
@@ -457,7 +459,7 @@ SubmissionResult write_submission_dataset(const Predictor& predictor,
 
 // ---- timing ------------------------------------------------------------------------------
 
-double time_synthetic_forward(const Predictor& predictor, int64_t h, int64_t w, int warmup) {
+double time_synthetic_forward(const infer::Predictor& predictor, int64_t h, int64_t w, int warmup) {
   if (h <= 0 || w <= 0) throw std::invalid_argument("timing: the input size must be positive");
   torch::Tensor left, right;
   {

@@ -79,8 +79,9 @@ std::string confidence_markdown_table(const std::vector<std::string>& names,
 // _disp.png (colourised, the GT's 99th percentile as range) and _error.png (KITTI devkit colours);
 // for samples with a calibration file (StereoSample::rig) also _depth.pfm (metres, inf invalid)
 // and _depth.png (colourised with a legend).
-EvaluateResult evaluate_dataset(const Predictor& predictor, const data::StereoDataset& dataset,
-                                const Protocol& protocol, const EvaluateOptions& opts);
+EvaluateResult evaluate_dataset(const infer::Predictor& predictor,
+                                const data::StereoDataset& dataset, const Protocol& protocol,
+                                const EvaluateOptions& opts);
 
 // "<index>_<stem>": the scene folder for <scene>/im0.png layouts (Middlebury, ETH3D), else the
 // left image's file stem (KITTI "000000_10", Scene Flow "0006"); index is the sample's index.
@@ -132,7 +133,7 @@ struct SubmissionResult {
 // <out>/<split><res>/<scene>/disp0<METHOD>.pfm + time<METHOD>.txt, ETH3D
 // <out>/low_res_two_view/<scene>.pfm + <scene>.txt ("runtime <s>"); scene = the left image's
 // folder name.
-SubmissionResult write_submission_dataset(const Predictor& predictor,
+SubmissionResult write_submission_dataset(const infer::Predictor& predictor,
                                           const data::StereoDataset& dataset,
                                           const SubmissionOptions& opts);
 
@@ -141,7 +142,7 @@ SubmissionResult write_submission_dataset(const Predictor& predictor,
 // Seconds of one Predictor::predict (the predictor's iterations) on a synthetic h x w pair
 // (a fixed 0..255 pattern, the right image a 4-pixel shift of the left), after
 // `warmup` untimed forwards on the same input.
-double time_synthetic_forward(const Predictor& predictor, int64_t h = 540, int64_t w = 960,
+double time_synthetic_forward(const infer::Predictor& predictor, int64_t h = 540, int64_t w = 960,
                               int warmup = 1);
 
 }  // namespace defom::eval

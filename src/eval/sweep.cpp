@@ -216,7 +216,7 @@ nlohmann::json run_sweep(const SweepOptions& opts, std::ostream& log) {
                   {"use_defom_feature", cfg.model.use_defom_feature},
                   {"depth_init", cfg.model.depth_init},
                   {"scale_update", cfg.model.scale_update}};
-      PredictorOptions popts;
+      infer::PredictorOptions popts;
       popts.fill_deterministic = opts.fill_deterministic;
       popts.strict = opts.strict;
       if (!opts.fill_deterministic) {
@@ -230,7 +230,7 @@ nlohmann::json run_sweep(const SweepOptions& opts, std::ostream& log) {
       int scale = opts.scale_iters >= 0 ? opts.scale_iters : cfg.eval.scale_iters;
       if (!cfg.model.scale_update) scale = 0;
       popts.scale_iters = std::min(scale, popts.iters);
-      Predictor predictor(cfg.model, popts);
+      infer::Predictor predictor(cfg.model, popts);
       EvalRunOptions ropts;
       ropts.datasets = opts.datasets.empty() ? cfg.eval.datasets : opts.datasets;
       ropts.res = parse_middlebury_res(opts.res.empty() ? cfg.eval.middlebury_res : opts.res);

@@ -30,6 +30,14 @@ std::string trim(const std::string& s) {
 
 namespace {
 
+// Every parser's result starts here: the format and the file(s) it came from.
+StereoCalibration new_calibration(CalibFormat format, std::string source) {
+  StereoCalibration c;
+  c.format = format;
+  c.source = std::move(source);
+  return c;
+}
+
 // Whitespace/`;`/`,`-separated numbers; CalibError naming the key when one is not a number.
 std::vector<double> parse_numbers(const std::string& text, const std::string& name,
                                   const std::string& key) {
@@ -240,9 +248,7 @@ void read_opencv_file(const std::string& text, const std::string& name, OpenCVKe
 }
 
 StereoCalibration finish_opencv(const OpenCVKeys& keys, const std::string& name) {
-  StereoCalibration c;
-  c.source = name;
-  c.format = CalibFormat::kOpenCV;
+  StereoCalibration c = new_calibration(CalibFormat::kOpenCV, name);
   auto need = [&](const std::string& key) -> cv::Mat {
     auto it = keys.mats.find(key);
     if (it == keys.mats.end()) {
@@ -357,9 +363,7 @@ RosCamera parse_ros(const std::string& text, const std::string& name) {
 
 StereoCalibration finish_ros(const RosCamera& l, const RosCamera& r, const std::string& lname,
                              const std::string& rname) {
-  StereoCalibration c;
-  c.source = lname + "," + rname;
-  c.format = CalibFormat::kRos;
+  StereoCalibration c = new_calibration(CalibFormat::kRos, lname + "," + rname);
   if (l.model != r.model)
     fail(rname, "key 'distortion_model': differs from the left camera's (" + lname + ")");
   if (l.size != r.size)
@@ -432,9 +436,7 @@ int kv_dim(const std::map<std::string, std::string>& kv, const std::string& key,
 
 StereoCalibration parse_kitti(const std::string& text, const std::string& name) {
   const auto kv = key_values(text, ':');
-  StereoCalibration c;
-  c.source = name;
-  c.format = CalibFormat::kKitti;
+  StereoCalibration c = new_calibration(CalibFormat::kKitti, name);
   c.is_rectified = true;
   const bool raw_layout = kv.count("P_rect_02") || kv.count("P_rect_03");
   const std::string k2 = raw_layout ? "P_rect_02" : "P2", k3 = raw_layout ? "P_rect_03" : "P3";
@@ -455,9 +457,7 @@ StereoCalibration parse_kitti(const std::string& text, const std::string& name) 
 
 StereoCalibration parse_middlebury(const std::string& text, const std::string& name) {
   const auto kv = key_values(text, '=');
-  StereoCalibration c;
-  c.source = name;
-  c.format = CalibFormat::kMiddlebury;
+  StereoCalibration c = new_calibration(CalibFormat::kMiddlebury, name);
   c.is_rectified = true;
   c.units_to_m = 0.001;
   const cv::Mat K0 = kv_matrix(kv, "cam0", 3, 3, name), K1 = kv_matrix(kv, "cam1", 3, 3, name);

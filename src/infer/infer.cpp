@@ -20,7 +20,7 @@
 #include "io/formats.h"
 #include "util/atomic_file.h"
 
-namespace defom::eval {
+namespace defom::infer {
 
 namespace fs = std::filesystem;
 
@@ -227,8 +227,8 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
     io::write_pfm(r.pfm, disp);
     if (opts.write_png) {
       r.png = fs::path(r.pfm).replace_extension(".png").string();
-      const float max_disp = opts.max_disp > 0 ? opts.max_disp : auto_max_disparity(disp);
-      write_disparity_png_color(r.png, disp, max_disp);
+      const float max_disp = opts.max_disp > 0 ? opts.max_disp : eval::auto_max_disparity(disp);
+      eval::write_disparity_png_color(r.png, disp, max_disp);
     }
     if (lr) {
       const std::string c = with_suffix(r.pfm, "_conf", ".pfm");
@@ -264,7 +264,7 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
         // One colour picture per name (z.pfm and z.png share z_color.png).
         const std::string color = with_suffix(path, "_color", ".png");
         if (std::find(r.extra.begin(), r.extra.end(), color) == r.extra.end()) {
-          write_depth_png_color(color, depth, opts.camera.min_depth, opts.camera.max_depth);
+          eval::write_depth_png_color(color, depth, opts.camera.min_depth, opts.camera.max_depth);
           r.extra.push_back(color);
         }
         if (opts.raw_frame) write(with_suffix(path, "_raw", lower_ext(path)), raw_depth);
@@ -307,4 +307,4 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
   return results;
 }
 
-}  // namespace defom::eval
+}  // namespace defom::infer

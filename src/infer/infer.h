@@ -10,7 +10,7 @@
 #include "infer/predictor.h"
 #include "io/config.h"
 
-namespace defom::eval {
+namespace defom::infer {
 
 struct StereoPair {
   std::string left, right;
@@ -55,4 +55,4 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
                                        const std::vector<StereoPair>& pairs,
                                        const InferOptions& opts, std::ostream& log);
 
-}  // namespace defom::eval
+}  // namespace defom::infer

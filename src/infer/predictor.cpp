@@ -7,7 +7,7 @@
 #include "models/padder.h"
 #include "models/weights.h"
 
-namespace defom::eval {
+namespace defom::infer {
 
 Predictor::Predictor(const ModelConfig& cfg, const PredictorOptions& opts)
     : model_(models::DEFOMStereo(cfg)),
@@ -37,25 +37,24 @@ Predictor::Predictor(const ModelConfig& cfg, const PredictorOptions& opts)
 Predictor::Predictor(models::DEFOMStereo model, int iters, int scale_iters)
     : model_(std::move(model)), iters_(iters), scale_iters_(scale_iters) {}
 
-torch::Tensor Predictor::predict(const torch::Tensor& left, const torch::Tensor& right) const {
+torch::Tensor predict_padded(const torch::Tensor& left, const torch::Tensor& right,
+                             int64_t min_size, const PairFn& fn) {
   if (left.sizes() != right.sizes()) {
     throw std::invalid_argument("left and right images differ in size");
   }
   const int64_t h = left.size(2), w = left.size(3);
-  if (h < min_size_ || w < min_size_) {
+  if (h < min_size || w < min_size) {
     throw std::invalid_argument("image " + std::to_string(w) + "x" + std::to_string(h) +
-                                " is too small (minimum " + std::to_string(min_size_) + "x" +
-                                std::to_string(min_size_) + ")");
+                                " is too small (minimum " + std::to_string(min_size) + "x" +
+                                std::to_string(min_size) + ")");
   }
   torch::InferenceMode guard;
   models::InputPadder padder(h, w, 32);
-  auto out = model_->forward(padder.pad(left), padder.pad(right), iters_, scale_iters_,
-                             /*test_mode=*/true);
-  return padder.unpad(out.back());
+  return padder.unpad(fn(padder.pad(left), padder.pad(right)));
 }
 
-cv::Mat Predictor::predict(const cv::Mat& left, const cv::Mat& right,
-                           const std::string& name) const {
+cv::Mat predict_images(const cv::Mat& left, const cv::Mat& right, const std::string& name,
+                       const PairFn& predict) {
   const std::string where = name.empty() ? "" : name + ": ";
   if (left.empty() || right.empty()) throw std::invalid_argument(where + "empty image");
   if (left.size() != right.size()) {
@@ -69,6 +68,18 @@ cv::Mat Predictor::predict(const cv::Mat& left, const cv::Mat& right,
   } catch (const std::invalid_argument& e) {
     throw std::invalid_argument(where + e.what());
   }
+}
+
+torch::Tensor Predictor::predict(const torch::Tensor& left, const torch::Tensor& right) const {
+  return predict_padded(left, right, min_size_, [this](const auto& l, const auto& r) {
+    return model_->forward(l, r, iters_, scale_iters_, /*test_mode=*/true).back();
+  });
+}
+
+cv::Mat Predictor::predict(const cv::Mat& left, const cv::Mat& right,
+                           const std::string& name) const {
+  return predict_images(left, right, name,
+                        [this](const auto& l, const auto& r) { return predict(l, r); });
 }
 
 torch::Tensor image_to_tensor(const cv::Mat& rgb) {
@@ -88,4 +99,4 @@ cv::Mat tensor_to_mat(const torch::Tensor& disp) {
   return m;
 }
 
-}  // namespace defom::eval
+}  // namespace defom::infer

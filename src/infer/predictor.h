@@ -5,13 +5,14 @@
 
 #include <torch/torch.h>
 
+#include <functional>
 #include <opencv2/core.hpp>
 #include <string>
 
 #include "io/config.h"
 #include "models/defom_stereo.h"
 
-namespace defom::eval {
+namespace defom::infer {
 
 struct PredictorOptions {
   std::string ckpt;                 // full DEFOM checkpoint; empty with fill_deterministic
@@ -44,8 +45,22 @@ class Predictor {
   int64_t min_size_ = 32;
 };
 
+// A model's forward on a padded (B,3,H,W) RGB 0..255 pair.
+using PairFn = std::function<torch::Tensor(const torch::Tensor& left, const torch::Tensor& right)>;
+
+// The input handling every prediction shares (Predictor, the DAv2 analysis): checks the pair
+// (equal sizes, H and W at least `min_size`), pads it to a multiple of 32 as the reference's
+// InputPadder, runs `fn` on it in inference mode and crops its (B,C,H',W') output back to H x W.
+// std::invalid_argument naming the problem.
+torch::Tensor predict_padded(const torch::Tensor& left, const torch::Tensor& right,
+                             int64_t min_size, const PairFn& fn);
+// The cv::Mat front end: CV_32FC3 RGB 0..255 images of equal size -> CV_32FC1 from
+// `predict` (a tensor pair function that pads itself); errors start with `name`.
+cv::Mat predict_images(const cv::Mat& left, const cv::Mat& right, const std::string& name,
+                       const PairFn& predict);
+
 // cv::Mat (H,W,3 float) <-> tensor (1,3,H,W) float.
 torch::Tensor image_to_tensor(const cv::Mat& rgb);
 cv::Mat tensor_to_mat(const torch::Tensor& disp);  // (1,1,H,W) or (H,W) -> CV_32FC1
 
-}  // namespace defom::eval
+}  // namespace defom::infer

@@ -8,6 +8,8 @@
 #include <set>
 #include <stdexcept>
 
+#include "models/ops.h"
+
 namespace defom::models {
 
 namespace nn = torch::nn;
@@ -125,6 +127,45 @@ std::string shape_string(at::IntArrayRef s) {
 
 int64_t input_size_multiple(int n_downsample) { return int64_t{1} << (n_downsample + 2); }
 
+void DEFOMStereoImpl::check_input(const torch::Tensor& left_in,
+                                  const torch::Tensor& right_in) const {
+  if (left_in.dim() != 4 || left_in.size(1) != 3 || left_in.sizes() != right_in.sizes()) {
+    throw std::invalid_argument(
+        "DEFOMStereo: expected two (B, 3, H, W) images of one "
+        "size, got " +
+        shape_string(left_in.sizes()) + " and " + shape_string(right_in.sizes()));
+  }
+  const int64_t need = input_size_multiple(cfg.n_downsample);
+  if (left_in.size(2) % need != 0 || left_in.size(3) % need != 0) {
+    // Otherwise the encoders' maps do not line up and the initial disparity is silently wrong.
+    throw std::invalid_argument(
+        "DEFOMStereo: input size " + std::to_string(left_in.size(2)) + "x" +
+        std::to_string(left_in.size(3)) + " (HxW) is not a multiple of " + std::to_string(need) +
+        " in both dimensions, as n_downsample " + std::to_string(cfg.n_downsample) +
+        " and the encoders need (1/" + std::to_string(need / 4) + " to 1/" + std::to_string(need) +
+        " resolution); pad the images first with InputPadder (divis_by 32, as the reference)");
+  }
+}
+
+torch::Tensor DEFOMStereoImpl::normalize(const torch::Tensor& image) const {
+  const auto fmt =
+      channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+  return ((image - img_mean) / img_std).contiguous(fmt);
+}
+
+torch::Tensor DEFOMStereoImpl::relative_depth(const torch::Tensor& left_in,
+                                              const torch::Tensor& right_in) {
+  if (!defomencoder || !defomencoder->depth_anything->depth_head) {
+    throw std::invalid_argument(
+        "this model variant has no Depth Anything V2 depth head (model.depth_init: false)");
+  }
+  check_input(left_in, right_in);
+  const int64_t h = left_in.size(2), w = left_in.size(3);
+  auto out = defomencoder->forward(normalize(left_in), normalize(right_in),
+                                   danv2_io_size(h, w, cfg.n_downsample), nullptr);
+  return resize_bilinear_ac(out.idepth, h, w);
+}
+
 std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in,
                                                     const torch::Tensor& right_in, int iters,
                                                     int scale_iters, bool test_mode, Trace* trace) {
@@ -133,26 +174,11 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
         "this model has no scale update block (model.scale_update: false); "
         "use scale_iters 0");
   }
-  if (left_in.dim() != 4 || left_in.size(1) != 3 || left_in.sizes() != right_in.sizes()) {
-    throw std::invalid_argument(
-        "DEFOMStereo::forward: expected two (B, 3, H, W) images of one "
-        "size, got " +
-        shape_string(left_in.sizes()) + " and " + shape_string(right_in.sizes()));
-  }
-  const int64_t need = input_size_multiple(cfg.n_downsample);
-  if (left_in.size(2) % need != 0 || left_in.size(3) % need != 0) {
-    // Otherwise the encoders' maps do not line up and the initial disparity is silently wrong.
-    throw std::invalid_argument(
-        "DEFOMStereo::forward: input size " + std::to_string(left_in.size(2)) + "x" +
-        std::to_string(left_in.size(3)) + " (HxW) is not a multiple of " + std::to_string(need) +
-        " in both dimensions, as n_downsample " + std::to_string(cfg.n_downsample) +
-        " and the encoders need (1/" + std::to_string(need / 4) + " to 1/" + std::to_string(need) +
-        " resolution); pad the images first with InputPadder (divis_by 32, as the reference)");
-  }
+  check_input(left_in, right_in);
   const auto fmt =
       channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
-  auto left = ((left_in - img_mean) / img_std).contiguous(fmt);
-  auto right = ((right_in - img_mean) / img_std).contiguous(fmt);
+  auto left = normalize(left_in);
+  auto right = normalize(right_in);
   const int64_t B = left.size(0), h = left.size(2), w = left.size(3);
   const int64_t f = int64_t{1} << cfg.n_downsample;
   const bool bf16 = cfg.precision == "bf16";

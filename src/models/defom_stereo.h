@@ -40,6 +40,16 @@ struct DEFOMStereoImpl : torch::nn::Module {
                                      int iters, int scale_iters, bool test_mode,
                                      Trace* trace = nullptr);
 
+  // The Depth Anything V2 relative inverse depth that the depth initialisation starts from
+  // (DefomEncoderOutput::idepth at 1/4 of the input), upsampled bilinearly (align_corners, as
+  // every DAv2 resize) to the input's H x W: the supplementary's DAv2 evaluation. Same inputs
+  // and normalisation as forward(); (B, 1, H, W). Needs a variant with the depth head.
+  torch::Tensor relative_depth(const torch::Tensor& left, const torch::Tensor& right);
+
+  // ImageNet normalisation in the model's memory format: what forward() and relative_depth()
+  // see of their 0..255 inputs.
+  torch::Tensor normalize(const torch::Tensor& image) const;
+
   // Convex upsampling of a 1/f disparity by the mask head's 9-neighbour softmax weights.
   torch::Tensor upsample_disp(const torch::Tensor& disp, const torch::Tensor& mask) const;
 
@@ -71,6 +81,10 @@ struct DEFOMStereoImpl : torch::nn::Module {
   MultiUpdateBlock update_block{nullptr};
   MultiUpdateBlock scale_update_block{nullptr};
   MultiBasicEncoder cnet{nullptr};
+
+ private:
+  // Two (B, 3, H, W) images of one size, H and W multiples of input_size_multiple().
+  void check_input(const torch::Tensor& left, const torch::Tensor& right) const;
 };
 TORCH_MODULE(DEFOMStereo);
 

@@ -142,6 +142,39 @@ LoadReport load_checkpoint(DEFOMStereo& model, const std::string& path, bool str
   return load_state_dict(*model, io::load_state_dict(path), strict, path);
 }
 
+LoadReport load_dav2_from_checkpoint(DEFOMStereo& model, const std::string& path, bool strict) {
+  if (!model->defomencoder) {
+    throw io::CheckpointError(
+        path + ": this model variant uses no Depth Anything V2 (CCE, CFE and DI are off)");
+  }
+  auto& da = *model->defomencoder->depth_anything;
+  const std::string prefix = "defomencoder.depth_anything.";
+  io::StateDict kept;
+  for (auto& [key, value] : io::load_state_dict(path)) {
+    if (key.rfind(prefix, 0) == 0 && key.rfind(prefix + "depth_feat.", 0) != 0) {
+      kept.emplace_back(key.substr(prefix.size()), value);
+    }
+  }
+  if (kept.empty()) {
+    throw io::CheckpointError(path +
+                              ": no defomencoder.depth_anything.* weights (a checkpoint of a "
+                              "variant without Depth Anything V2?)");
+  }
+  // Checked before anything is copied (a refused checkpoint leaves the model as it was).
+  auto report = check_state_dict(da, kept, /*strict=*/false, path);
+  std::vector<std::string> missing;
+  for (const auto& k : report.missing) {
+    if (k.rfind("depth_feat.", 0) != 0) missing.push_back(prefix + k);
+  }
+  if (strict && !missing.empty()) {
+    throw io::CheckpointError(path +
+                              ": the checkpoint lacks DAv2 key(s) (a variant without "
+                              "depth_head?):" +
+                              key_list(missing));
+  }
+  return load_state_dict(da, kept, /*strict=*/false, path);
+}
+
 LoadReport load_dav2_checkpoint(DEFOMStereo& model, const std::string& path) {
   if (!model->defomencoder) {
     throw io::CheckpointError(

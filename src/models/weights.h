@@ -44,6 +44,12 @@ LoadReport load_checkpoint(DEFOMStereo& model, const std::string& path, bool str
 // keeps its initialisation. A variant without depth_head skips those keys (reported).
 LoadReport load_dav2_checkpoint(DEFOMStereo& model, const std::string& path);
 
+// The Depth Anything V2 part of a full DEFOM-Stereo checkpoint of any variant
+// (defomencoder.depth_anything.* without depth_feat) into `model`'s; the file's other entries
+// are ignored. An error when the file has no such entries, and with `strict` when the model's
+// DINOv2 or depth_head keys are not all there. Nothing is copied from a refused file.
+LoadReport load_dav2_from_checkpoint(DEFOMStereo& model, const std::string& path, bool strict);
+
 // Writes the model's state dict in a format PyTorch's torch.load reads (atomic).
 void save_checkpoint(const DEFOMStereo& model, const std::string& path);
 

@@ -13,7 +13,7 @@
 #include "models/fill.h"
 #include "util/clock.h"
 
-namespace defom::eval {
+namespace defom::tools {
 
 namespace {
 
@@ -248,4 +248,4 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
   return results;
 }
 
-}  // namespace defom::eval
+}  // namespace defom::tools

@@ -9,7 +9,7 @@
 
 #include "io/config.h"
 
-namespace defom::eval {
+namespace defom::tools {
 
 struct BenchOptions {
   std::vector<std::pair<int64_t, int64_t>> sizes = {{544, 960}};  // H, W
@@ -43,4 +43,4 @@ double peak_rss_gib();
 std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOptions& opts,
                                        std::ostream& log);
 
-}  // namespace defom::eval
+}  // namespace defom::tools

@@ -12,7 +12,7 @@
 #include "train/step.h"
 #include "util/clock.h"
 
-namespace defom::train {
+namespace defom::tools {
 
 TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOptions& opts,
                                      std::ostream& log) {
@@ -25,7 +25,7 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
   if (opts.channels_last) model->to_channels_last();
   model->train();
   if (opts.bn_mode == "frozen") model->freeze_bn();
-  auto opt = make_adamw(model, 2e-4, 1e-5);
+  auto opt = train::make_adamw(model, 2e-4, 1e-5);
   const auto left = torch::rand({opts.batch, 3, opts.height, opts.width}) * 255;
   const auto right = torch::rand({opts.batch, 3, opts.height, opts.width}) * 255;
   const auto gt = torch::rand({opts.batch, 1, opts.height, opts.width}) * 64;
@@ -36,12 +36,13 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
       << opts.scale_iters << " scale updates); BatchNorm " << opts.bn_mode << "; "
       << (opts.channels_last ? "channels-last" : "NCHW") << "; " << cfg.precision << "; "
       << torch::get_num_threads() << " threads\n";
-  auto step = [&](StepTimes* t) {
-    train_step(model, *opt, left, right, gt, valid, opts.iters, opts.scale_iters, 2e-4, 1.0, {}, t);
+  auto step = [&](train::StepTimes* t) {
+    train::train_step(model, *opt, left, right, gt, valid, opts.iters, opts.scale_iters, 2e-4, 1.0,
+                      {}, t);
   };
   TrainBenchResult r;
   // The FLOPs of one train-mode forward (with autograd recording, as in the step).
-  r.forward_gflop = eval::count_gflop(
+  r.forward_gflop = count_gflop(
       [&] { model->forward(left, right, opts.iters, opts.scale_iters, /*test_mode=*/false); });
   for (int i = 0; i < opts.warmup; ++i) {
     const double t0 = util::monotonic_seconds();
@@ -50,7 +51,7 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
         << util::monotonic_seconds() - t0 << " s\n"
         << std::flush;
   }
-  StepTimes times;
+  train::StepTimes times;
   const double t0 = util::monotonic_seconds();
   for (int i = 0; i < opts.repeats; ++i) step(&times);
   r.seconds = (util::monotonic_seconds() - t0) / opts.repeats;
@@ -58,7 +59,7 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
   r.loss = times.loss / opts.repeats;
   r.backward = times.backward / opts.repeats;
   r.optimizer = times.optimizer / opts.repeats;
-  r.peak_rss_gib = eval::peak_rss_gib();
+  r.peak_rss_gib = peak_rss_gib();
   // A step's work is ~3 forwards (the backward computes input and weight gradients).
   const double step_gflop = 3 * r.forward_gflop;
   log << std::setprecision(3) << r.seconds << " s per step (mean of " << opts.repeats << "), "
@@ -74,7 +75,7 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
         << 100.0 * t / r.seconds << " %\n";
   }
   if (opts.measure_peak) {
-    auto [nchw, cl] = eval::conv_peak_gflops();
+    auto [nchw, cl] = conv_peak_gflops();
     log << "practical peak, 3x3 conv 384->128 at 136x240: " << std::setprecision(0) << nchw
         << " GFLOP/s NCHW, " << cl << " GFLOP/s channels-last\n";
   }
@@ -108,4 +109,4 @@ LoaderBenchResult run_loader_benchmark(const Config& cfg, int batches, std::ostr
   return r;
 }
 
-}  // namespace defom::train
+}  // namespace defom::tools

@@ -7,7 +7,7 @@
 
 #include "io/formats.h"
 
-namespace defom::eval {
+namespace defom::tools {
 
 RealPair load_real_pair(const std::string& left, const std::string& right, const std::string& gt8,
                         double scale) {
@@ -25,8 +25,8 @@ RealPair load_real_pair(const std::string& left, const std::string& right, const
   return p;
 }
 
-Protocol real_pair_protocol(const std::string& display_name) {
-  Protocol p = middlebury_protocol('Q');
+eval::Protocol real_pair_protocol(const std::string& display_name) {
+  eval::Protocol p = eval::middlebury_protocol('Q');
   p.name = "real_pair";
   p.display_name = display_name;
   p.gt_less_than.reset();
@@ -57,7 +57,7 @@ std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real
   o << "| method | synthetic EPE | Bad1 % | Bad2 % | Bad3 % | " << real_name
     << " EPE | Bad1 % | Bad2 % | Bad3 % |\n";
   o << "|---|---|---|---|---|---|---|---|---|\n";
-  auto cells = [&](const std::optional<MetricValues>& v) {
+  auto cells = [&](const std::optional<eval::MetricValues>& v) {
     if (!v) {
       o << " n/a | n/a | n/a | n/a |";
       return;
@@ -73,10 +73,10 @@ std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real
   };
   for (const auto& r : rows) {
     o << "| " << r.name << " |";
-    std::optional<MetricValues> synth;
+    std::optional<eval::MetricValues> synth;
     if (r.synthetic) {
       // EPE as the protocol reports it (mean of per-image EPE); rates pooled as "things" does.
-      MetricValues v;
+      eval::MetricValues v;
       v.epe = r.synthetic->epe.value_or(0);
       if (r.synthetic->all.pooled) {
         v.bad_thresholds = r.synthetic->all.pooled->bad_thresholds;
@@ -91,4 +91,4 @@ std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real
   return o.str();
 }
 
-}  // namespace defom::eval
+}  // namespace defom::tools

@@ -12,7 +12,7 @@
 #include "eval/metrics.h"
 #include "infer/predictor.h"
 
-namespace defom::eval {
+namespace defom::tools {
 
 struct RealPair {
   cv::Mat left, right;  // CV_32FC3 RGB 0..255, resized
@@ -27,18 +27,18 @@ RealPair load_real_pair(const std::string& left, const std::string& right, const
                         double scale);
 
 // The protocol used for such a pair: valid = gt > 0, reported Bad 2 (as Middlebury).
-Protocol real_pair_protocol(const std::string& display_name);
+eval::Protocol real_pair_protocol(const std::string& display_name);
 
 // OpenCV StereoSGBM (a classical reference) on the pair; invalid matches are 0.
 cv::Mat sgbm_disparity(const RealPair& pair, int num_disparities);
 
 struct DemoRow {
   std::string name;
-  std::optional<DatasetSummary> synthetic;  // absent when no synthetic split was evaluated
-  ImageMetrics real;
+  std::optional<eval::DatasetSummary> synthetic;  // absent when no synthetic split was evaluated
+  eval::ImageMetrics real;
 };
 
 // Markdown table: method | synthetic EPE, Bad1, Bad2, Bad3 | Aloe EPE, Bad1, Bad2, Bad3.
 std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real_name);
 
-}  // namespace defom::eval
+}  // namespace defom::tools

@@ -151,12 +151,12 @@ bool train_variant(const TrainingSweepOptions& opts, const Variant& v, std::ostr
 nlohmann::json evaluate_variant(const TrainingSweepOptions& opts, const Variant& v,
                                 std::ostream& log) {
   const Config& cfg = v.config;
-  eval::PredictorOptions popts;
+  infer::PredictorOptions popts;
   popts.ckpt =
       (fs::path(cfg.train.checkpoint_dir) / cfg.train.name / (cfg.train.name + ".pth")).string();
   popts.iters = cfg.eval.valid_iters;
   popts.scale_iters = std::min(cfg.model.scale_update ? cfg.eval.scale_iters : 0, popts.iters);
-  eval::Predictor predictor(cfg.model, popts);
+  infer::Predictor predictor(cfg.model, popts);
   eval::EvalRunOptions ropts;
   ropts.datasets = requested_datasets(opts, cfg);
   ropts.res = eval::parse_middlebury_res(opts.res.empty() ? cfg.eval.middlebury_res : opts.res);

@@ -414,7 +414,7 @@ int64_t Trainer::run() {
     // Every rank validates its shard (eval::Shard); rank 0 alone writes the numbers.
     if (opts_.validation && step_ % tc.val_freq == 0) {
       model_->eval();
-      eval::Predictor predictor(model_, cfg_.eval.valid_iters, cfg_.eval.scale_iters);
+      infer::Predictor predictor(model_, cfg_.eval.valid_iters, cfg_.eval.scale_iters);
       eval::EvaluateOptions eo;
       eo.log = &log;
       eo.per_image_lines = false;

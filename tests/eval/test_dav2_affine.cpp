@@ -15,17 +15,20 @@
 #include "data/datasets_test_util.h"
 #include "eval/dav2_affine.h"
 #include "infer/predictor.h"
+#include "io/checkpoint.h"
 #include "io/formats.h"
 #include "models/dpt.h"
 #include "models/fill.h"
 #include "models/ops.h"
 #include "models/padder.h"
+#include "models/weights.h"
 
 namespace fs = std::filesystem;
 using defom::Config;
 using defom::ModelConfig;
 using defom::data::testing::TempTree;
 using namespace defom::eval;
+namespace infer = defom::infer;
 
 namespace {
 
@@ -221,6 +224,12 @@ cv::Mat textured_bgr(int h, int w, int seed, int shift) {
   return m;
 }
 
+cv::Mat textured_rgb_float(int h, int w, int seed, int shift) {
+  cv::Mat f;
+  textured_bgr(h, w, seed, shift).convertTo(f, CV_32FC3);
+  return f;
+}
+
 class Dav2Model : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
@@ -259,7 +268,8 @@ TEST_F(Dav2Model, DepthIsTheFullModelsIdepthUpsampled) {
   full->eval();
   torch::InferenceMode guard;
   defom::models::InputPadder padder(h, w, 32);
-  const auto lt = padder.pad(image_to_tensor(left)), rt = padder.pad(image_to_tensor(right));
+  const auto lt = padder.pad(infer::image_to_tensor(left)),
+             rt = padder.pad(infer::image_to_tensor(right));
   defom::models::Trace trace;
   full->forward(lt, rt, /*iters=*/1, /*scale_iters=*/0, /*test_mode=*/true, &trace);
   ASSERT_TRUE(trace.count("dav2.idepth"));
@@ -267,7 +277,7 @@ TEST_F(Dav2Model, DepthIsTheFullModelsIdepthUpsampled) {
   EXPECT_EQ(idepth.size(2), 16);
   EXPECT_EQ(idepth.size(3), 24);
   const auto want = padder.unpad(defom::models::resize_bilinear_ac(idepth, 64, 96));
-  const cv::Mat w_mat = tensor_to_mat(want);
+  const cv::Mat w_mat = infer::tensor_to_mat(want);
   EXPECT_LE(cv::norm(w_mat, d, cv::NORM_INF), 1e-4 * (1.0 + std::fabs(mx)));
 }
 
@@ -340,6 +350,56 @@ TEST_F(Dav2Model, RunOnTinyDatasetsMatchesIndependentFit) {
   EXPECT_NE(table.find("| ETH3D | 2 | 0 |"), std::string::npos) << table;
   EXPECT_NE(table.find("| KITTI2015 | 1 | 0 |"), std::string::npos) << table;
   EXPECT_NE(log.str().find("DAv2 affine ETH3D: EPE "), std::string::npos) << log.str();
+}
+
+TEST(Dav2ModelCheckpoint, TakesTheDav2PartOfAnyVariantsCheckpoint) {
+  // The DAv2 entries of a full DEFOM-Stereo checkpoint (the shared loader, models/weights.h):
+  // the depth equals the saved model's own relative_depth; the predictor starts from its own
+  // random initialisation, so a skipped load would not.
+  const int h = 61, w = 94;
+  TempTree t;
+  defom::models::DEFOMStereo full(vits_dav2());
+  defom::models::fill_deterministic(*full);
+  full->eval();
+  defom::models::save_checkpoint(full, t.path("full.pth"));
+  Dav2Options o;
+  o.ckpt = t.path("full.pth");
+  const Dav2DepthPredictor from_ckpt(vits_dav2(), o);
+  EXPECT_EQ(from_ckpt.weights(), o.ckpt);
+  const auto left = infer::image_to_tensor(textured_rgb_float(h, w, 1, 0));
+  const auto right = infer::image_to_tensor(textured_rgb_float(h, w, 1, 2));
+  const auto got = from_ckpt.predict(left, right);
+  torch::Tensor want;
+  {
+    torch::InferenceMode guard;
+    defom::models::InputPadder padder(h, w, 32);
+    full->to_channels_last();
+    want = padder.unpad(full->relative_depth(padder.pad(left), padder.pad(right)));
+  }
+  ASSERT_EQ(got.sizes(), want.sizes());
+  // The same weights, layout and operations: bit-identical (measured).
+  EXPECT_TRUE(torch::equal(got, want)) << (got - want).abs().max().item<double>();
+
+  // A variant without DAv2 has nothing to give; one without the depth head lacks its keys.
+  ModelConfig baseline;
+  baseline.use_defom_context = baseline.use_defom_feature = baseline.depth_init = false;
+  baseline.scale_update = false;
+  defom::models::DEFOMStereo b(baseline);
+  defom::models::save_checkpoint(b, t.path("baseline.pth"));
+  o.ckpt = t.path("baseline.pth");
+  EXPECT_THROW(Dav2DepthPredictor(vits_dav2(), o), defom::io::CheckpointError);
+  ModelConfig no_head;
+  no_head.depth_init = false;
+  no_head.scale_update = false;
+  defom::models::DEFOMStereo n(no_head);
+  defom::models::save_checkpoint(n, t.path("no_head.pth"));
+  o.ckpt = t.path("no_head.pth");
+  try {
+    Dav2DepthPredictor p(vits_dav2(), o);
+    ADD_FAILURE() << "a checkpoint without depth_head was accepted";
+  } catch (const defom::io::CheckpointError& e) {
+    EXPECT_NE(std::string(e.what()).find("depth_head"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Dav2ModelErrors, NeedsDepthHeadAndWeights) {

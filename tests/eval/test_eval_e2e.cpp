@@ -25,6 +25,7 @@ using defom::Config;
 using defom::ModelConfig;
 using defom::data::testing::TempTree;
 using namespace defom::eval;
+namespace infer = defom::infer;
 
 namespace {
 
@@ -94,11 +95,11 @@ class EvalTrees : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     tree_ = std::make_unique<TempTree>();
-    PredictorOptions po;
+    infer::PredictorOptions po;
     po.fill_deterministic = true;
     po.iters = 2;
     po.scale_iters = 0;
-    predictor_ = std::make_unique<Predictor>(baseline_model(), po);
+    predictor_ = std::make_unique<infer::Predictor>(baseline_model(), po);
     build();
   }
   static void TearDownTestSuite() {
@@ -264,12 +265,12 @@ class EvalTrees : public ::testing::Test {
   }
 
   static std::unique_ptr<TempTree> tree_;
-  static std::unique_ptr<Predictor> predictor_;
+  static std::unique_ptr<infer::Predictor> predictor_;
   static std::map<std::string, std::vector<Item>> items_;
 };
 
 std::unique_ptr<TempTree> EvalTrees::tree_;
-std::unique_ptr<Predictor> EvalTrees::predictor_;
+std::unique_ptr<infer::Predictor> EvalTrees::predictor_;
 std::map<std::string, std::vector<Item>> EvalTrees::items_;
 
 std::string slurp(const std::string& path) {

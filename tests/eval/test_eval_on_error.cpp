@@ -17,6 +17,7 @@ namespace {
 
 using defom::data::testing::TempTree;
 using namespace defom::eval;
+namespace infer = defom::infer;
 
 class EvalOnError : public ::testing::Test {
  protected:
@@ -40,7 +41,7 @@ class EvalOnError : public ::testing::Test {
   TempTree tree_;
   defom::DataConfig data_;
   std::unique_ptr<defom::data::StereoDataset> dataset_;
-  std::unique_ptr<Predictor> predictor_;
+  std::unique_ptr<infer::Predictor> predictor_;
 };
 
 TEST_F(EvalOnError, SkipReportsEachBadFileAndEvaluatesTheRest) {

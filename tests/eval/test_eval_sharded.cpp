@@ -68,11 +68,11 @@ nlohmann::json without_runtimes(nlohmann::json j) {
 void expect_ranks_equal_single_process(const CustomDatasetConfig& c) {
   auto ds = data::make_custom_dataset("custom:s", c);
   const eval::Protocol protocol = eval::custom_protocol("custom:s", c);
-  eval::PredictorOptions po;
+  infer::PredictorOptions po;
   po.fill_deterministic = true;
   po.iters = 2;
   po.scale_iters = 0;
-  eval::Predictor predictor(baseline_model(), po);
+  infer::Predictor predictor(baseline_model(), po);
   eval::EvaluateOptions opts;
   opts.stop_on_error = false;
   const auto single = eval::evaluate_dataset(predictor, *ds, protocol, opts);

@@ -9,14 +9,14 @@
 
 namespace defom::testing {
 
-inline std::unique_ptr<eval::Predictor> tiny_baseline_predictor() {
+inline std::unique_ptr<infer::Predictor> tiny_baseline_predictor() {
   ModelConfig m;
   m.use_defom_context = m.use_defom_feature = m.depth_init = m.scale_update = false;
-  eval::PredictorOptions po;
+  infer::PredictorOptions po;
   po.fill_deterministic = true;
   po.iters = 2;
   po.scale_iters = 0;
-  return std::make_unique<eval::Predictor>(m, po);
+  return std::make_unique<infer::Predictor>(m, po);
 }
 
 }  // namespace defom::testing

@@ -17,7 +17,7 @@
 #include "io/formats.h"
 #include "test_util.h"
 
-using namespace defom::eval;
+namespace infer = defom::infer;
 using defom::testing::slurp;
 using defom::testing::TempDir;
 
@@ -44,13 +44,13 @@ class InferGeometry : public ::testing::Test {
   }
 
   TempDir dir_{"infer_geom"};
-  std::unique_ptr<Predictor> predictor_;
+  std::unique_ptr<infer::Predictor> predictor_;
 };
 
 }  // namespace
 
 TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
-  InferOptions o;
+  infer::InferOptions o;
   o.out = dir_.file("out/d.pfm");
   o.depth = {dir_.file("out/z.pfm"), dir_.file("out/z.png")};
   o.cloud = dir_.file("out/c.ply");
@@ -61,8 +61,8 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
   o.camera.max_depth = 2.0;  // cuts part of the depths (d > 2.8 px kept): checked below
   o.save_rectified = dir_.file("rect");
   std::ostringstream log;
-  const auto pairs = expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
-  const auto res = run_inference(*predictor_, pairs, o, log);
+  const auto pairs = infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
+  const auto res = infer::run_inference(*predictor_, pairs, o, log);
   ASSERT_EQ(res.size(), 1u);
   const cv::Mat d = defom::io::read_pfm(o.out), z = defom::io::read_pfm(o.depth[0]);
   const cv::Mat mm = defom::io::read_disparity_png16(o.depth[1], 1.0);
@@ -106,12 +106,12 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
 }
 
 TEST_F(InferGeometry, SequenceWritesOneOutputPerFrameWithEta) {
-  InferOptions o;
+  infer::InferOptions o;
   o.out = dir_.file("seq");
   o.camera.calib = dir_.file("calib.txt");
   o.depth = {dir_.file("seq/depth.pfm")};
   std::ostringstream log;
-  run_inference(*predictor_, expand_pairs(dir_.file("L"), dir_.file("R")), o, log);
+  infer::run_inference(*predictor_, infer::expand_pairs(dir_.file("L"), dir_.file("R")), o, log);
   for (const char* f : {"f0_depth.pfm", "f1_depth.pfm", "f0_disp.pfm", "f1_disp.pfm"})
     EXPECT_TRUE(defom::io::file_exists(dir_.file(std::string("seq/") + f))) << f;
   EXPECT_NE(log.str().find("ETA"), std::string::npos);
@@ -128,13 +128,14 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
      << (cv::Mat_<double>(1, 5) << -0.1, 0.01, 0, 0, 0) << "R" << R << "T"
      << (cv::Mat_<double>(3, 1) << -0.1, 0.001, 0);
   fs.release();
-  InferOptions o;
+  infer::InferOptions o;
   o.out = dir_.file("raw/d.pfm");
   o.camera.calib = dir_.file("rig.yml");
   o.depth = {dir_.file("raw/z.pfm")};
   o.raw_frame = true;
   std::ostringstream log;
-  run_inference(*predictor_, expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")), o, log);
+  infer::run_inference(*predictor_,
+                       infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")), o, log);
   EXPECT_NE(log.str().find("plumb_bob model, rectified with OpenCV"), std::string::npos)
       << log.str();
   const cv::Mat raw = defom::io::read_pfm(dir_.file("raw/z_raw.pfm"));
@@ -146,7 +147,8 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
   o.camera.calib = dir_.file("calib_big.txt");
   o.raw_frame = false;
   try {
-    run_inference(*predictor_, expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")), o, log);
+    infer::run_inference(*predictor_,
+                         infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")), o, log);
     FAIL() << "no error";
   } catch (const defom::geom::CalibError& e) {
     EXPECT_NE(std::string(e.what()).find("calib_big.txt: key 'width/height'"), std::string::npos)
@@ -155,25 +157,25 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
 }
 
 TEST_F(InferGeometry, OptionErrors) {
-  const auto pairs = expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
+  const auto pairs = infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
   std::ostringstream log;
-  auto err = [&](InferOptions o) {
+  auto err = [&](infer::InferOptions o) {
     o.out = dir_.file("e/d.pfm");
     try {
-      run_inference(*predictor_, pairs, o, log);
+      infer::run_inference(*predictor_, pairs, o, log);
     } catch (const std::invalid_argument& e) {
       return std::string(e.what());
     }
     return std::string("no error");
   };
-  InferOptions a;
+  infer::InferOptions a;
   a.depth = {dir_.file("z.pfm")};
   EXPECT_NE(err(a).find("need --calib"), std::string::npos);
-  InferOptions b;
+  infer::InferOptions b;
   b.camera.calib = dir_.file("calib.txt");
   b.depth = {dir_.file("z.tif")};
   EXPECT_NE(err(b).find("expected a .pfm or .png"), std::string::npos);
-  InferOptions c;
+  infer::InferOptions c;
   c.camera.calib = dir_.file("calib.txt");
   c.cloud = dir_.file("c.ply");
   c.camera.min_confidence = 0.5;

@@ -18,7 +18,7 @@ TEST(Bench, StageRangesAccountForTheForward) {
     cfg.scale_update = full;
     cfg.hidden_dims = {32, 32, 32};
     cfg.n_gru_layers = 1;
-    eval::BenchOptions o;
+    tools::BenchOptions o;
     o.sizes = {{64, 96}};
     o.iters = 3;
     o.scale_iters = full ? 1 : 0;
@@ -26,7 +26,7 @@ TEST(Bench, StageRangesAccountForTheForward) {
     o.repeats = 2;
     o.measure_peak = false;
     std::ostringstream log;
-    const auto results = eval::run_benchmark(cfg, o, log);
+    const auto results = tools::run_benchmark(cfg, o, log);
     ASSERT_EQ(results.size(), 1u);
     const auto& r = results[0];
     std::map<std::string, double> stage(r.stages.begin(), r.stages.end());

@@ -15,7 +15,7 @@ TEST(TrainBench, PhasesAccountForTheStep) {
   cfg.use_defom_context = cfg.use_defom_feature = cfg.depth_init = cfg.scale_update = false;
   cfg.hidden_dims = {32, 32, 32};
   cfg.n_gru_layers = 1;
-  train::TrainBenchOptions o;
+  tools::TrainBenchOptions o;
   o.batch = 1;
   o.height = 32;
   o.width = 64;
@@ -25,7 +25,7 @@ TEST(TrainBench, PhasesAccountForTheStep) {
   o.repeats = 2;
   o.measure_peak = false;
   std::ostringstream log;
-  const auto r = train::run_train_benchmark(cfg, o, log);
+  const auto r = tools::run_train_benchmark(cfg, o, log);
   for (double t : {r.forward, r.loss, r.backward, r.optimizer}) EXPECT_GT(t, 0.0) << log.str();
   const double phases = r.forward + r.loss + r.backward + r.optimizer;
   // The phases cover the step but for the loop around it (measured: 99.9 %).
@@ -36,7 +36,7 @@ TEST(TrainBench, PhasesAccountForTheStep) {
   EXPECT_NE(log.str().find("s per step (mean of 2)"), std::string::npos) << log.str();
   EXPECT_NE(log.str().find("clip+AdamW"), std::string::npos) << log.str();
   o.bn_mode = "until_validation";
-  EXPECT_THROW(train::run_train_benchmark(cfg, o, log), std::invalid_argument);
+  EXPECT_THROW(tools::run_train_benchmark(cfg, o, log), std::invalid_argument);
 }
 
 TEST(TrainBench, LoaderDeliversTheBatchesItTimes) {
@@ -49,7 +49,7 @@ TEST(TrainBench, LoaderDeliversTheBatchesItTimes) {
   cfg.train.image_size = {32, 64};
   cfg.train.num_workers = 1;
   std::ostringstream log;
-  const auto r = train::run_loader_benchmark(cfg, 3, log);
+  const auto r = tools::run_loader_benchmark(cfg, 3, log);
   EXPECT_EQ(r.samples, 6) << log.str();
   EXPECT_GT(r.samples_per_s(), 0.0);
   EXPECT_NE(log.str().find("6 samples in"), std::string::npos) << log.str();

@@ -546,10 +546,10 @@ TEST(DistributedTrain, ShardedValidationEqualsOneProcessAndOutlastsTheTimeout) {
   const auto ds = data::make_dataset("custom:val", data);
   ModelConfig model;
   model.use_defom_context = model.use_defom_feature = model.depth_init = model.scale_update = false;
-  eval::PredictorOptions po;
+  infer::PredictorOptions po;
   po.ckpt = dir.file("checkpoints/val/val.pth");
   po.scale_iters = 0;  // eval.scale_iters of the config; iters: the default 32
-  eval::Predictor predictor(model, po);
+  infer::Predictor predictor(model, po);
   const auto one =
       eval::evaluate_dataset(predictor, *ds, eval::protocol_for_dataset("custom:val", data), {});
   auto want = one.accumulator.summary().to_json();

@@ -76,11 +76,11 @@ nlohmann::json train_and_evaluate(const std::string& base,
     train::Trainer trainer(cfg, topts);
     EXPECT_EQ(trainer.run(), cfg.train.num_steps);
   }
-  eval::PredictorOptions popts;
+  infer::PredictorOptions popts;
   popts.ckpt = dir + "/checkpoints/by_hand/by_hand.pth";
   popts.iters = cfg.eval.valid_iters;
   popts.scale_iters = 0;
-  eval::Predictor predictor(cfg.model, popts);
+  infer::Predictor predictor(cfg.model, popts);
   eval::EvalRunOptions ropts;
   ropts.datasets = {"things"};
   return eval::run_evaluation(predictor, cfg, ropts, log);

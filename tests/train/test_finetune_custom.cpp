@@ -70,11 +70,11 @@ TEST(FinetuneCustom, SynthListLayoutTrainsAndScoresAsTheSceneFlowReader) {
   ASSERT_TRUE(fs::exists(ckpt));
 
   // Evaluate the fine-tuned weights on both readers in one run; --save-dir output per set.
-  eval::PredictorOptions popts;
+  infer::PredictorOptions popts;
   popts.ckpt = ckpt;
   popts.iters = cfg.eval.valid_iters;
   popts.scale_iters = cfg.eval.scale_iters;
-  eval::Predictor predictor(cfg.model, popts);
+  infer::Predictor predictor(cfg.model, popts);
   eval::EvalRunOptions ropts;
   ropts.datasets = {"things", "custom:synth_test"};
   ropts.evaluate.save_dir = tmp.file("eval");

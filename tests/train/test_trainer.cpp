@@ -10,6 +10,7 @@
 #include "data/dataset.h"
 #include "io/checkpoint.h"
 #include "models/weights.h"
+#include "test_util.h"
 #include "train/train_test_util.h"
 #include "train/trainer.h"
 #include "util/run_log.h"
@@ -62,18 +63,21 @@ Config tiny_config(const std::string& dir, const std::string& name) {
   return c;
 }
 
-std::string temp_dir(const std::string& tag) {
-  auto d = fs::temp_directory_path() / ("defom_trainer_" + tag + "_" + std::to_string(::getpid()));
-  fs::remove_all(d);
-  fs::create_directories(d);
-  return d.string();
-}
-
 train::TrainerOptions options(std::shared_ptr<const data::StereoDataset> ds, std::ostream* log) {
   train::TrainerOptions o;
   o.dataset = std::move(ds);
   o.log = log;
   return o;
+}
+
+// A finished two-step run "run" in `dir` (checkpoints/run/latest.pth and the final run.pth).
+Config finished_two_step_run(const std::string& dir,
+                             const std::shared_ptr<const data::StereoDataset>& ds,
+                             std::ostream& log) {
+  auto cfg = tiny_config(dir, "run");
+  cfg.train.num_steps = 2;
+  train::Trainer(cfg, options(ds, &log)).run();
+  return cfg;
 }
 
 }  // namespace
@@ -110,7 +114,8 @@ class TrainerResume : public ::testing::TestWithParam<bool> {};
 
 TEST_P(TrainerResume, ReachesTheSameWeightsAsAnUninterruptedRun) {
   const bool full = GetParam();
-  const auto dir = temp_dir(full ? "resume_full" : "resume");
+  const defom::testing::TempDir tmp("trainer_" + std::string(full ? "resume_full" : "resume"));
+  const auto dir = tmp.str();
   auto ds = std::make_shared<ShiftDataset>(6, 80, 112);
   std::ostringstream log;
   torch::set_num_threads(1);  // bitwise-reproducible CPU kernels
@@ -174,7 +179,6 @@ TEST_P(TrainerResume, ReachesTheSameWeightsAsAnUninterruptedRun) {
   for (const auto& e : fs::recursive_directory_iterator(dir)) {
     EXPECT_EQ(e.path().filename().string().find(".tmp."), std::string::npos) << e.path();
   }
-  fs::remove_all(dir);
 }
 
 INSTANTIATE_TEST_SUITE_P(Variants, TrainerResume, ::testing::Values(false, true),
@@ -191,7 +195,8 @@ struct BnRun {
 };
 
 BnRun train_bn_mode(const std::string& mode, bool validate) {
-  const auto dir = temp_dir("bn_" + mode + (validate ? "_val" : ""));
+  const defom::testing::TempDir tmp("trainer_bn_" + mode + (validate ? "_val" : ""));
+  const auto dir = tmp.str();
   auto ds = std::make_shared<ShiftDataset>(6, 80, 112);
   std::ostringstream log;
   auto cfg = tiny_config(dir, "bn");
@@ -223,7 +228,6 @@ BnRun train_bn_mode(const std::string& mode, bool validate) {
   r.tracked_at_4 = s4.second;
   r.moved_by_2 = squared_difference(s2.first, s0.first);
   r.moved_2_to_4 = squared_difference(s4.first, s2.first);
-  fs::remove_all(dir);
   return r;
 }
 
@@ -252,31 +256,28 @@ TEST(TrainerBatchNorm, TrainsFrozenOrUntilTheFirstValidation) {
 }
 
 TEST(Trainer, AnExistingRunIsNotOverwritten) {
-  const auto dir = temp_dir("exists");
+  const defom::testing::TempDir tmp("trainer_exists");
+  const auto dir = tmp.str();
   auto ds = std::make_shared<ShiftDataset>(4, 80, 112);
   std::ostringstream log;
-  auto cfg = tiny_config(dir, "run");
-  cfg.train.num_steps = 2;
-  train::Trainer(cfg, options(ds, &log)).run();
+  const auto cfg = finished_two_step_run(dir, ds, log);
   try {
     train::Trainer t(cfg, options(ds, &log));
     FAIL() << "expected an error";
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("--resume"), std::string::npos) << e.what();
   }
-  fs::remove_all(dir);
 }
 
 // A resume point whose optimizer state does not fit is refused as a whole: the weights, the
 // optimizer and the step stay as they were (the weights used to be copied before the optimizer
 // state was checked).
 TEST(Trainer, ARefusedResumePointChangesNothing) {
-  const auto dir = temp_dir("refused_resume");
+  const defom::testing::TempDir tmp("trainer_refused_resume");
+  const auto dir = tmp.str();
   auto ds = std::make_shared<ShiftDataset>(4, 80, 112);
   std::ostringstream log;
-  auto cfg = tiny_config(dir, "run");
-  cfg.train.num_steps = 2;
-  train::Trainer(cfg, options(ds, &log)).run();
+  auto cfg = finished_two_step_run(dir, ds, log);
   const std::string good = dir + "/checkpoints/run/latest.pth";
 
   // The same file with the last parameter's exp_avg one element short.
@@ -311,11 +312,11 @@ TEST(Trainer, ARefusedResumePointChangesNothing) {
   t.load_state(good);
   EXPECT_EQ(t.step(), 2);
   EXPECT_GT(squared_difference(before, models::state_dict(*t.model())), 0.0);
-  fs::remove_all(dir);
 }
 
 TEST(Trainer, NonFiniteLossStopsWithStepAndFiles) {
-  const auto dir = temp_dir("nan");
+  const defom::testing::TempDir tmp("trainer_nan");
+  const auto dir = tmp.str();
   auto ds = std::make_shared<ShiftDataset>(4, 80, 112, /*poison=*/true);
   std::ostringstream log;
   auto cfg = tiny_config(dir, "nan");
@@ -328,7 +329,6 @@ TEST(Trainer, NonFiniteLossStopsWithStepAndFiles) {
     EXPECT_NE(msg.find("step 0"), std::string::npos) << msg;
     EXPECT_NE(msg.find("mem/"), std::string::npos) << msg;
   }
-  fs::remove_all(dir);
 }
 
 // Every Table-3 variant trains: its config file, overridden to a tiny crop and one step.
@@ -337,7 +337,8 @@ TEST(Trainer, NonFiniteLossStopsWithStepAndFiles) {
 class AblationTrains : public ::testing::TestWithParam<std::string> {};
 
 TEST_P(AblationTrains, OneStepOnATinyCrop) {
-  const auto dir = temp_dir("ablation_" + GetParam());
+  const defom::testing::TempDir tmp("trainer_ablation_" + GetParam());
+  const auto dir = tmp.str();
   const std::string file =
       std::string(DEFOM_SOURCE_DIR) + "/configs/ablation/" + GetParam() + ".yaml";
   auto cfg = load_config(
@@ -354,7 +355,6 @@ TEST_P(AblationTrains, OneStepOnATinyCrop) {
   train::Trainer t(cfg, options(ds, &log));
   EXPECT_EQ(t.run(), 1) << log.str();
   EXPECT_TRUE(fs::exists(t.final_path()));
-  fs::remove_all(dir);
 }
 
 INSTANTIATE_TEST_SUITE_P(Table3, AblationTrains,
