@@ -259,6 +259,17 @@ cv::Mat crop(const cv::Mat& m, int x, int y, int w, int h) {
   return m(cv::Rect(x, y, w, h)).clone();
 }
 
+// The smallest scale that keeps `margin` pixels around the crop: dense 8, sparse 1 (reference).
+double min_crop_scale(const cv::Mat& image, int ch, int cw, int margin) {
+  return std::max((ch + margin) / static_cast<double>(image.rows),
+                  (cw + margin) / static_cast<double>(image.cols));
+}
+
+// 2^U(min_scale, max_scale), both augmentors' first scale draw.
+double draw_scale(const AugmentParams& p, Rng& rng) {
+  return std::pow(2.0, uniform(rng, p.min_scale, p.max_scale));
+}
+
 void record_scale(AugmentTrace* trace, double sx, double sy) {
   if (!trace) return;
   trace->scaled = true;
@@ -349,10 +360,8 @@ StereoSample run_dense(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace* 
   erase(w, p, rng, trace);
 
   // 3. scale
-  const int ht = w.l.rows, wd = w.l.cols;
-  const double min_scale =
-      std::max((ch + 8) / static_cast<double>(ht), (cw + 8) / static_cast<double>(wd));
-  double scale = std::pow(2.0, uniform(rng, p.min_scale, p.max_scale));
+  const double min_scale = min_crop_scale(w.l, ch, cw, 8);
+  double scale = draw_scale(p, rng);
   if (scale > min_scale) scale = uniform(rng, min_scale, scale);
   double sx = scale, sy = scale;
   if (uniform01(rng) < 0.8) {
@@ -406,10 +415,8 @@ StereoSample run_sparse(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace*
   erase(w, p, rng, trace);
 
   // 3. scale
-  const int ht = w.l.rows, wd = w.l.cols;
-  const double min_scale =
-      std::max((ch + 1) / static_cast<double>(ht), (cw + 1) / static_cast<double>(wd));
-  double scale = std::pow(2.0, uniform(rng, p.min_scale, p.max_scale));
+  const double min_scale = min_crop_scale(w.l, ch, cw, 1);
+  double scale = draw_scale(p, rng);
   if (scale > min_scale) scale = uniform(rng, min_scale, 2 * min_scale);
   const double sx = std::clamp(scale, min_scale, 2 * min_scale);
   const double sy = sx;
