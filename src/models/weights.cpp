@@ -23,6 +23,25 @@ std::string key_list(const std::vector<std::string>& keys, size_t limit = 12) {
   return o.str();
 }
 
+// The model's Depth Anything V2, or a CheckpointError naming `path` for a variant without one.
+DepthAnythingV2Impl& depth_anything_of(DEFOMStereo& model, const std::string& path) {
+  if (!model->defomencoder) {
+    throw io::CheckpointError(
+        path + ": this model variant uses no Depth Anything V2 (CCE, CFE and DI are off)");
+  }
+  return *model->defomencoder->depth_anything;
+}
+
+// The model keys a Depth Anything V2 source must cover: all that it misses but depth_feat
+// (DEFOM's own head, not in DAv2 files), each prefixed with `prefix` for the error message.
+std::vector<std::string> missing_dav2_keys(const LoadReport& report, const std::string& prefix) {
+  std::vector<std::string> missing;
+  for (const auto& k : report.missing) {
+    if (k.rfind("depth_feat.", 0) != 0) missing.push_back(prefix + k);
+  }
+  return missing;
+}
+
 }  // namespace
 
 io::StateDict state_dict(const torch::nn::Module& module) {
@@ -143,11 +162,7 @@ LoadReport load_checkpoint(DEFOMStereo& model, const std::string& path, bool str
 }
 
 LoadReport load_dav2_from_checkpoint(DEFOMStereo& model, const std::string& path, bool strict) {
-  if (!model->defomencoder) {
-    throw io::CheckpointError(
-        path + ": this model variant uses no Depth Anything V2 (CCE, CFE and DI are off)");
-  }
-  auto& da = *model->defomencoder->depth_anything;
+  auto& da = depth_anything_of(model, path);
   const std::string prefix = "defomencoder.depth_anything.";
   io::StateDict kept;
   for (auto& [key, value] : io::load_state_dict(path)) {
@@ -161,11 +176,8 @@ LoadReport load_dav2_from_checkpoint(DEFOMStereo& model, const std::string& path
                               "variant without Depth Anything V2?)");
   }
   // Checked before anything is copied (a refused checkpoint leaves the model as it was).
-  auto report = check_state_dict(da, kept, /*strict=*/false, path);
-  std::vector<std::string> missing;
-  for (const auto& k : report.missing) {
-    if (k.rfind("depth_feat.", 0) != 0) missing.push_back(prefix + k);
-  }
+  const auto missing =
+      missing_dav2_keys(check_state_dict(da, kept, /*strict=*/false, path), prefix);
   if (strict && !missing.empty()) {
     throw io::CheckpointError(path +
                               ": the checkpoint lacks DAv2 key(s) (a variant without "
@@ -176,11 +188,7 @@ LoadReport load_dav2_from_checkpoint(DEFOMStereo& model, const std::string& path
 }
 
 LoadReport load_dav2_checkpoint(DEFOMStereo& model, const std::string& path) {
-  if (!model->defomencoder) {
-    throw io::CheckpointError(
-        path + ": this model variant uses no Depth Anything V2 (CCE, CFE and DI are off)");
-  }
-  auto& da = *model->defomencoder->depth_anything;
+  auto& da = depth_anything_of(model, path);
   auto sd = io::load_state_dict(path);
   io::StateDict kept;
   std::vector<std::string> skipped;
@@ -198,10 +206,7 @@ LoadReport load_dav2_checkpoint(DEFOMStereo& model, const std::string& path) {
                               " checkpoint: unexpected key(s):" + key_list(report.unexpected));
   }
   // Strict on what the file covers: DINOv2 and depth_head must be complete; depth_feat is new.
-  std::vector<std::string> missing;
-  for (const auto& k : report.missing) {
-    if (k.rfind("depth_feat.", 0) != 0) missing.push_back(k);
-  }
+  const auto missing = missing_dav2_keys(report, "");
   if (!missing.empty()) {
     throw io::CheckpointError(path +
                               ": Depth Anything V2 checkpoint lacks key(s):" + key_list(missing));

@@ -216,6 +216,20 @@ TEST(Weights, RefusedDav2LoadLeavesEveryTensorAsItWas) {
     EXPECT_NE(std::string(e.what()).find("not_dav2.weight"), std::string::npos) << e.what();
   }
   expect_unchanged(*target, before);
+  // A file short of one DINOv2 key is refused naming it (only depth_feat, DEFOM's own head, may
+  // be absent).
+  auto incomplete = dav2;
+  const std::string dropped = incomplete.front().first;
+  incomplete.erase(incomplete.begin());
+  io::save_state_dict(path, incomplete);
+  try {
+    load_dav2_checkpoint(target, path);
+    FAIL() << "expected an error";
+  } catch (const io::CheckpointError& e) {
+    EXPECT_NE(std::string(e.what()).find("lacks key(s):\n    " + dropped), std::string::npos)
+        << e.what();
+  }
+  expect_unchanged(*target, before);
   // Without the extra key it loads: the DAv2 tensors now differ from `before`.
   io::save_state_dict(path, dav2);
   const auto report = load_dav2_checkpoint(target, path);
