@@ -33,10 +33,15 @@ int main(int argc, char** argv) {
   app.add_option("--repeats", opts.repeats, "timed forwards")->capture_default_str();
   app.add_option("--batch", opts.batch, "batch size")->capture_default_str();
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
+  // The default layout is the faster one on this CPU, as the Predictor's (models/runtime.h).
+  opts.channels_last = defom::models::channels_last_is_faster();
   app.add_flag("!--nchw", opts.channels_last,
-               "keep NCHW memory (default: channels-last convolutions)");
-  app.add_option("--ops", opts.top_ops,
-                 "after timing, profile one more forward and print the N slowest operators");
+               "NCHW convolutions (default: the faster layout here, as defom_infer: "
+               "channels-last with AVX-512, else NCHW; --train: train.channels_last)");
+  app.add_flag("--channels-last", opts.channels_last, "channels-last convolutions");
+  app.add_option(
+      "--ops", opts.top_ops,
+      "after timing, profile one more forward (--train: step) and print the N slowest operators");
   app.add_flag("!--no-peak", opts.measure_peak, "skip the reference convolution measurement");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -44,7 +49,7 @@ int main(int argc, char** argv) {
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
     opts.iters = cfg.eval.valid_iters;
     opts.scale_iters = cfg.eval.scale_iters;
-    defom::models::configure_runtime(threads);
+    defom::models::configure_runtime(threads, cfg.model.precision);
     if (!sizes.empty()) {
       opts.sizes.clear();
       for (const auto& s : sizes) {
@@ -66,9 +71,12 @@ int main(int argc, char** argv) {
       t.scale_iters = app.count("--scale-iters") ? cfg.eval.scale_iters : cfg.train.scale_iters;
       t.warmup = opts.warmup;
       t.repeats = opts.repeats;
-      t.channels_last = cfg.train.channels_last && app.count("--nchw") == 0;
+      t.channels_last = app.count("--nchw") || app.count("--channels-last")
+                            ? opts.channels_last
+                            : defom::models::use_channels_last(cfg.train.channels_last);
       t.bn_mode = cfg.train.bn_mode == "frozen" ? "frozen" : "train";
       t.measure_peak = opts.measure_peak;
+      t.top_ops = opts.top_ops;
       defom::tools::run_train_benchmark(cfg.model, t, std::cout);
       return 0;
     }

@@ -43,7 +43,7 @@ int main(int argc, char** argv) {
   try {
     auto cfg = defom::resolve_config(config_opts);
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
-    defom::models::configure_runtime(threads);
+    defom::models::configure_runtime(threads, cfg.model.precision);
     namespace fs = std::filesystem;
     fs::create_directories(out);
     auto pair = defom::tools::load_real_pair(left, right, gt, scale);

@@ -141,6 +141,8 @@ int main(int argc, char** argv) {
 
     auto cfg = defom::resolve_config(config_opts);
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
+    if (const auto w = defom::models::precision_warning(cfg.model.precision); !w.empty())
+      std::cerr << w << "\n";
     const std::string mres =
         defom::eval::parse_middlebury_res(res.empty() ? cfg.eval.middlebury_res : res);
     const auto names = datasets.empty() ? cfg.eval.datasets : datasets;

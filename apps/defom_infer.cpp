@@ -67,7 +67,7 @@ int main(int argc, char** argv) {
     popts.scale_iters = cfg.eval.scale_iters;
     if (left.empty() || right.empty())
       throw std::invalid_argument("--left and --right are required");
-    defom::models::configure_runtime(threads);
+    defom::models::configure_runtime(threads, cfg.model.precision);
     iopts.write_png = !no_png;
     iopts.camera = cfg.camera;
     auto pairs = defom::infer::expand_pairs(left, right);

@@ -65,7 +65,7 @@ int main(int argc, char** argv) {
       const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
       threads = std::max(1, cores / dist.local_world_size);
     }
-    defom::models::configure_runtime(threads);
+    defom::models::configure_runtime(threads, cfg.model.precision);
     if (dist.enabled()) {
       group = std::make_shared<defom::train::Distributed>(dist);
       topts.dist = group;

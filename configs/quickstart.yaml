@@ -23,7 +23,7 @@ train:
   num_steps: 800
   image_size: [64, 128]
   train_iters: 6
-  channels_last: true     # ~3x faster on CPU (see configs/sceneflow.yaml for the parity default)
+  channels_last: auto     # channels-last where faster (AVX-512: ~3x), NCHW elsewhere (AVX2: 1.2x faster)
   num_workers: 2
   log_freq: 50
   save_latest_ckpt_freq: 100

@@ -14,6 +14,7 @@
 #include "io/checkpoint.h"
 #include "io/formats.h"
 #include "models/fill.h"
+#include "models/runtime.h"
 #include "models/weights.h"
 #include "util/atomic_file.h"
 
@@ -316,7 +317,7 @@ Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options
     weights_ = cfg.dav2_checkpoint;
   }
   model_->eval();
-  model_->to_channels_last();  // as Predictor: mkldnn's fast path for the DPT convolutions
+  if (models::channels_last_is_faster()) model_->to_channels_last();  // as Predictor
 }
 
 torch::Tensor Dav2DepthPredictor::predict(const torch::Tensor& left,

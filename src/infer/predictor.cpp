@@ -5,6 +5,7 @@
 
 #include "models/fill.h"
 #include "models/padder.h"
+#include "models/runtime.h"
 #include "models/weights.h"
 
 namespace defom::infer {
@@ -31,7 +32,9 @@ Predictor::Predictor(const ModelConfig& cfg, const PredictorOptions& opts)
   }
   if (scale_iters_ > iters_) throw std::invalid_argument("scale iterations exceed iterations");
   model_->eval();
-  model_->to_channels_last();  // mkldnn's fast path; golden parity holds (tests/models)
+  // The faster layout on this CPU (channels-last with AVX-512, NCHW otherwise: measured in
+  // models/runtime.h); golden parity holds in both (tests/models).
+  if (models::channels_last_is_faster()) model_->to_channels_last();
 }
 
 Predictor::Predictor(models::DEFOMStereo model, int iters, int scale_iters)

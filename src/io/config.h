@@ -62,9 +62,11 @@ struct TrainConfig {
   //   until_validation  trains until the first validation (step val_freq), frozen after: what
   //                     the reference's single-process train_stereo.py does
   std::string bn_mode = "train";
-  // Channels-last convolutions in training: several times faster on CPU; gradients then agree
-  // with the reference's to ~1e-3 relative instead of 1e-4 (summation order), so off by default.
-  bool channels_last = false;
+  // Memory format of training's convolutions: false (NCHW, the parity default) | true
+  // (channels-last) | auto (channels-last where it is the faster one: CPUs with AVX-512, see
+  // models::channels_last_is_faster). Channels-last gradients agree with the reference's to
+  // ~1e-3 relative instead of 1e-4 (summation order). models::use_channels_last resolves it.
+  std::string channels_last = "false";
   int seed = 1234;
   int num_workers = 2;
   std::string device = "cpu";

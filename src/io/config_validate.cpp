@@ -240,6 +240,9 @@ std::vector<Problem> check(const Config& cfg) {
   }
   c.one_of<std::string>("train.do_flip", t.do_flip, {"", "h", "v"}, "must be \"\" (off), h or v");
   c.positive("train.clip_grad_norm", t.clip_grad_norm);
+  c.one_of<std::string>("train.channels_last", t.channels_last, {"false", "true", "auto"},
+                        "must be false (NCHW), true (channels-last) or auto (channels-last on "
+                        "CPUs where it is faster)");
   c.one_of<std::string>("train.bn_mode", t.bn_mode, {"train", "frozen", "until_validation"},
                         "must be train, frozen or until_validation");
   c.at_least("train.num_workers", t.num_workers, 0);

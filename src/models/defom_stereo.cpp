@@ -221,9 +221,10 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
     auto zqr = context_zqr_convs[l]->as<nn::Conv2d>()->forward(torch::relu(cnet_out[l][1]));
     // [cz, cr] feed the fused z/r convolution, cq the q convolution: contiguous in the
     // working layout so the per-iteration additions stream.
+    // (split, not narrow: see ConvGRUImpl::forward on the layout of narrow's backward)
     const int64_t hd = zqr.size(1) / 3;
-    inp.push_back(
-        {zqr.narrow(1, 0, 2 * hd).contiguous(fmt), zqr.narrow(1, 2 * hd, hd).contiguous(fmt)});
+    const auto czr_cq = zqr.split_with_sizes({2 * hd, hd}, 1);
+    inp.push_back({czr_cq[0].contiguous(fmt), czr_cq[1].contiguous(fmt)});
   }
 
   t_enc.stop();

@@ -4,11 +4,40 @@
 #include <torch/torch.h>
 
 #include <cstdlib>
+#include <iostream>
+#include <stdexcept>
 #include <thread>
 
 namespace defom::models {
 
-std::string configure_runtime(int threads) {
+bool cpu_has_bf16_kernels() {
+  return __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl") &&
+         __builtin_cpu_supports("avx512dq");
+}
+
+bool channels_last_is_faster() {
+  return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+         __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512dq");
+}
+
+bool use_channels_last(const std::string& setting) {
+  if (setting == "auto") return channels_last_is_faster();
+  if (setting == "true") return true;
+  if (setting == "false") return false;
+  throw std::invalid_argument("train.channels_last must be false, true or auto, got '" + setting +
+                              "'");
+}
+
+std::string precision_warning(const std::string& precision) {
+  if (precision != "bf16" || cpu_has_bf16_kernels()) return "";
+  return "warning: model.precision bf16 on a CPU without AVX-512 (BW/VL/DQ): LibTorch has no "
+         "fast bfloat16 convolutions here and falls back to its reference kernels, about 30x "
+         "slower than fp32 (the results are still bf16's); use model.precision fp32 on this "
+         "machine";
+}
+
+std::string configure_runtime(int threads, const std::string& precision) {
+  if (const auto w = precision_warning(precision); !w.empty()) std::cerr << w << "\n";
   std::string malloc_note = "system malloc";
   if (!std::getenv("DEFOM_SYSTEM_MALLOC")) {
     mallopt(M_MMAP_MAX, 0);

@@ -8,6 +8,7 @@
 #include <chrono>
 #include <iomanip>
 #include <map>
+#include <string_view>
 
 #include "models/defom_stereo.h"
 #include "models/fill.h"
@@ -86,6 +87,10 @@ std::string shape_key(const at::RecordFunction& fn) {
   return key;
 }
 
+bool is_autograd_node(const at::RecordFunction& f) {
+  return std::string_view(f.name()).rfind("autograd::engine::evaluate_function", 0) == 0;
+}
+
 std::map<std::string, OpStat> profile_ops(const std::function<void()>& fn) {
   std::map<std::string, OpStat> ops;
   g_ops = &ops;
@@ -93,13 +98,17 @@ std::map<std::string, OpStat> profile_ops(const std::function<void()>& fn) {
   auto handle = at::addThreadLocalCallback(
       at::RecordFunctionCallback(
           [](const at::RecordFunction& f) -> std::unique_ptr<at::ObserverContext> {
+            // An autograd node's range is transparent: the ATen calls inside it (e.g.
+            // aten::convolution_backward with its shapes) are what the profile lists.
+            if (is_autograd_node(f)) return nullptr;
             if (g_depth++ > 0) return nullptr;
             auto ctx = std::make_unique<OpContext>();
             ctx->key = shape_key(f);
             ctx->start = util::monotonic_seconds();
             return ctx;
           },
-          [](const at::RecordFunction&, at::ObserverContext* c) {
+          [](const at::RecordFunction& f, at::ObserverContext* c) {
+            if (is_autograd_node(f)) return;
             --g_depth;
             if (!c) return;
             auto* ctx = static_cast<OpContext*>(c);
@@ -146,6 +155,22 @@ std::map<std::string, double> stage_seconds(const std::function<void()>& fn) {
 }
 
 }  // namespace
+
+void print_top_operators(const std::function<void()>& fn, int n, const std::string& what,
+                         std::ostream& log) {
+  auto ops = profile_ops(fn);
+  std::vector<std::pair<std::string, OpStat>> sorted(ops.begin(), ops.end());
+  std::sort(sorted.begin(), sorted.end(),
+            [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
+  double total = 0;
+  for (const auto& [k, s] : sorted) total += s.seconds;
+  log << std::fixed << "top operators (outermost ATen calls, " << what << ", "
+      << std::setprecision(3) << total << " s in ATen):\n";
+  for (size_t i = 0; i < sorted.size() && static_cast<int>(i) < n; ++i) {
+    log << "  " << std::setw(8) << std::setprecision(3) << sorted[i].second.seconds << " s "
+        << std::setw(6) << sorted[i].second.calls << "x  " << sorted[i].first << "\n";
+  }
+}
 
 double count_gflop(const std::function<void()>& fn) {
   g_flops = 0;
@@ -214,20 +239,7 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
       for (int i = 0; i < opts.repeats; ++i) run();
     });
     r.seconds = (util::monotonic_seconds() - t0) / opts.repeats;
-    if (opts.top_ops > 0) {
-      auto ops = profile_ops(run);
-      std::vector<std::pair<std::string, OpStat>> sorted(ops.begin(), ops.end());
-      std::sort(sorted.begin(), sorted.end(),
-                [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
-      double total = 0;
-      for (const auto& [k, s] : sorted) total += s.seconds;
-      log << "top operators (outermost ATen calls, one profiled forward, " << std::setprecision(3)
-          << total << " s in ATen):\n";
-      for (size_t i = 0; i < sorted.size() && static_cast<int>(i) < opts.top_ops; ++i) {
-        log << "  " << std::setw(8) << std::setprecision(3) << sorted[i].second.seconds << " s "
-            << std::setw(6) << sorted[i].second.calls << "x  " << sorted[i].first << "\n";
-      }
-    }
+    if (opts.top_ops > 0) print_top_operators(run, opts.top_ops, "one profiled forward", log);
     for (const char* s : models::kForwardStages) r.stages.emplace_back(s, stages[s] / opts.repeats);
     log << h << "x" << w << " (batch " << opts.batch << "): " << std::setprecision(3) << r.seconds
         << " s per forward, " << std::setprecision(1) << r.gflop << " GFLOP, "

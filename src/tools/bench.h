@@ -20,7 +20,7 @@ struct BenchOptions {
   int repeats = 1;
   int batch = 1;
   bool measure_peak = true;
-  bool channels_last = true;  // time a large 3x3 convolution for reference
+  bool channels_last = true;  // the model's memory format (defom_bench: the faster one here)
   int top_ops = 0;            // > 0: print the top operators by time (outermost ATen calls)
 };
 
@@ -33,6 +33,12 @@ struct BenchResult {
 
 // Counts the FLOPs of convolutions and matrix products run by `fn` (ATen RecordFunction).
 double count_gflop(const std::function<void()>& fn);
+
+// Runs `fn` once under a per-operator profile (outermost ATen calls, keyed by operator, input
+// shapes, layout and dtype; the backward's operators too, as autograd runs them on this thread)
+// and prints the `n` slowest to `log` under the heading "top operators (..., `what`, ...)".
+void print_top_operators(const std::function<void()>& fn, int n, const std::string& what,
+                         std::ostream& log);
 
 // GFLOP/s of a 3x3 convolution 384 -> 128 at 136x240 (batch 1), NCHW and channels-last.
 std::pair<double, double> conv_peak_gflops();

@@ -74,6 +74,8 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
         << std::setw(9) << t << " s  " << std::setprecision(1) << std::setw(5)
         << 100.0 * t / r.seconds << " %\n";
   }
+  if (opts.top_ops > 0)
+    print_top_operators([&] { step(nullptr); }, opts.top_ops, "one profiled step", log);
   if (opts.measure_peak) {
     auto [nchw, cl] = conv_peak_gflops();
     log << "practical peak, 3x3 conv 384->128 at 136x240: " << std::setprecision(0) << nchw

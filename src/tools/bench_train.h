@@ -18,6 +18,7 @@ struct TrainBenchOptions {
   bool channels_last = false;                    // train.channels_last
   std::string bn_mode = "train";                 // train | frozen (train.bn_mode)
   bool measure_peak = true;                      // time the reference convolution too
+  int top_ops = 0;  // > 0: profile one more step (forward and backward) and print its top ops
 };
 
 struct TrainBenchResult {

@@ -11,6 +11,7 @@
 #include "data/loader.h"
 #include "eval/evaluate.h"
 #include "io/checkpoint.h"
+#include "models/runtime.h"
 #include "models/weights.h"
 #include "train/distributed.h"
 #include "train/schedule.h"
@@ -113,7 +114,7 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
   model_->to(torch::Device(cfg_.train.device));
   // NCHW by default: channels-last gradients differ from the reference's by up to 1e-3 relative
   // on this build (the golden step bar is 1e-4), while inference parity holds in both formats.
-  if (cfg_.train.channels_last) model_->to_channels_last();
+  if (models::use_channels_last(cfg_.train.channels_last)) model_->to_channels_last();
   opt_ = make_adamw(model_, cfg_.train.lr, cfg_.train.wdecay);
   impl_->schedule = std::make_unique<OneCycleSchedule>(cfg_.train.lr, cfg_.train.num_steps + 100);
   if (opts_.resume) {
@@ -161,7 +162,8 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
   log << "model: " << cfg_.model.dinov2_encoder
       << (cfg_.model.uses_dav2() ? "" : " (no DAv2: RAFT-Stereo baseline)") << ", " << std::fixed
       << std::setprecision(2) << model_->count_parameters(true) / 1e6 << "M trainable parameters ("
-      << model_->count_parameters(false) / 1e6 << "M total)\n";
+      << model_->count_parameters(false) / 1e6 << "M total); "
+      << (model_->channels_last ? "channels-last" : "NCHW") << ", " << cfg_.model.precision << "\n";
 }
 
 Trainer::~Trainer() = default;

@@ -21,6 +21,7 @@
 #include "models/fill.h"
 #include "models/ops.h"
 #include "models/padder.h"
+#include "models/runtime.h"
 #include "models/weights.h"
 
 namespace fs = std::filesystem;
@@ -373,7 +374,7 @@ TEST(Dav2ModelCheckpoint, TakesTheDav2PartOfAnyVariantsCheckpoint) {
   {
     torch::InferenceMode guard;
     defom::models::InputPadder padder(h, w, 32);
-    full->to_channels_last();
+    if (defom::models::channels_last_is_faster()) full->to_channels_last();  // as the predictor
     want = padder.unpad(full->relative_depth(padder.pad(left), padder.pad(right)));
   }
   ASSERT_EQ(got.sizes(), want.sizes());

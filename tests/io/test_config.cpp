@@ -225,6 +225,21 @@ TEST(ConfigOverride, SyntaxErrorsNameTheOverride) {
   EXPECT_CONTAINS(msg, "train.bn_mode");
   EXPECT_CONTAINS(msg, "train, frozen or until_validation");
 
+  // train.channels_last: false | true | auto (YAML booleans read as their words).
+  for (const char* v : {"false", "true", "auto"}) {
+    Config d = c;
+    defom::apply_override(d, std::string("train.channels_last=") + v);
+    EXPECT_NO_THROW(defom::validate(d)) << v;
+    EXPECT_EQ(d.train.channels_last, v);
+  }
+  msg = error_of([&] {
+    Config d = c;
+    defom::apply_override(d, "train.channels_last=yes");
+    defom::validate(d);
+  });
+  EXPECT_CONTAINS(msg, "train.channels_last");
+  EXPECT_CONTAINS(msg, "false (NCHW), true (channels-last) or auto");
+
   msg = error_of([&] { defom::apply_override(c, "model.hidden_dims.0=3"); });
   EXPECT_CONTAINS(msg, "override 'model.hidden_dims.0=3'");
   EXPECT_CONTAINS(msg, "no sub-keys");

@@ -173,6 +173,15 @@ TEST(ConfigFiles, PaperRecipesTrainBatchNorm) {
   }
 }
 
+TEST(ConfigFiles, TrainingLayoutIsNchwForParityAndAutoForTheQuickstart) {
+  for (const char* name : {"sceneflow.yaml", "kitti.yaml", "finetune_custom.yaml"})
+    EXPECT_EQ(defom::load_config({kSource + "/configs/" + name}).train.channels_last, "false")
+        << name;
+  for (const char* name : {"quickstart.yaml", "quickstart_full.yaml", "sweep_synthetic.yaml"})
+    EXPECT_EQ(defom::load_config({kSource + "/configs/" + name}).train.channels_last, "auto")
+        << name;
+}
+
 TEST(ConfigFiles, SceneFlowIsTheReferenceRecipe) {
   const Config c = defom::load_config({kSource + "/configs/sceneflow.yaml"});
   EXPECT_EQ(c.model.dinov2_encoder, "vits");

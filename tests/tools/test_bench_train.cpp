@@ -39,6 +39,35 @@ TEST(TrainBench, PhasesAccountForTheStep) {
   EXPECT_THROW(tools::run_train_benchmark(cfg, o, log), std::invalid_argument);
 }
 
+TEST(TrainBench, OperatorProfileShowsTheBackwardByShape) {
+  ModelConfig cfg;
+  cfg.use_defom_context = cfg.use_defom_feature = cfg.depth_init = cfg.scale_update = false;
+  cfg.hidden_dims = {32, 32, 32};
+  cfg.n_gru_layers = 1;
+  tools::TrainBenchOptions o;
+  o.batch = 1;
+  o.height = 32;
+  o.width = 64;
+  o.iters = 2;
+  o.scale_iters = 0;
+  o.warmup = 0;
+  o.repeats = 1;
+  o.measure_peak = false;
+  o.top_ops = 1000;
+  std::ostringstream log;
+  tools::run_train_benchmark(cfg, o, log);
+  const auto text = log.str();
+  ASSERT_NE(text.find("top operators (outermost ATen calls, one profiled step"), std::string::npos)
+      << text;
+  // The backward's convolutions are listed with their shapes (fnet's first convolution: the
+  // 64-channel gradient of its output, the 3-channel image batch of both views), not as one
+  // anonymous autograd node.
+  EXPECT_NE(text.find("aten::convolution_backward  [2, 64, 32, 64] [2, 3, 32, 64]"),
+            std::string::npos)
+      << text;
+  EXPECT_EQ(text.find("evaluate_function"), std::string::npos) << text;
+}
+
 TEST(TrainBench, LoaderDeliversTheBatchesItTimes) {
   defom::testing::TempDir tmp("bench_loader");
   const auto s = defom::testing::small_synth(tmp.file("Synthetic"), 4, 1, 16);

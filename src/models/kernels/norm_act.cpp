@@ -97,7 +97,9 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
   const bool fast_bn =
       fast && bn && !bn->is_training() && bn->options.track_running_stats() && bn->options.affine();
   if (!fast_in && !fast_bn) {
-    auto y = norm.forward(x);
+    // ATen's instance norm answers channels-last input in NCHW; bring it back so the next
+    // convolution (and, in training, its backward) does not reorder.
+    auto y = norm.forward(x).contiguous(x.suggest_memory_format());
     return relu ? torch::relu(y) : y;
   }
   const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);

@@ -1,0 +1,26 @@
+// models/runtime.h: the process settings, and the warning for bf16 on a CPU whose LibTorch
+// kernels for it are the slow reference ones.
+#include <gtest/gtest.h>
+
+#include <stdexcept>
+
+#include "models/runtime.h"
+
+using namespace defom;
+
+TEST(Runtime, WarnsOfBf16OnlyWithoutItsKernels) {
+  EXPECT_EQ(models::precision_warning("fp32"), "");
+  const auto w = models::precision_warning("bf16");
+  EXPECT_EQ(w.empty(), models::cpu_has_bf16_kernels()) << w;
+  if (!w.empty()) {
+    EXPECT_NE(w.find("model.precision bf16"), std::string::npos) << w;
+    EXPECT_NE(w.find("fp32"), std::string::npos) << w;
+  }
+}
+
+TEST(Runtime, ResolvesTheTrainingLayout) {
+  EXPECT_FALSE(models::use_channels_last("false"));
+  EXPECT_TRUE(models::use_channels_last("true"));
+  EXPECT_EQ(models::use_channels_last("auto"), models::channels_last_is_faster());
+  EXPECT_THROW(models::use_channels_last("yes"), std::invalid_argument);
+}
