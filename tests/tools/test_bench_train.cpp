@@ -10,20 +10,35 @@
 
 using namespace defom;
 
-TEST(TrainBench, PhasesAccountForTheStep) {
+namespace {
+
+// The smallest step: the baseline with one 32-channel GRU, batch 1, 32x64, two iterations.
+ModelConfig tiny_model() {
   ModelConfig cfg;
   cfg.use_defom_context = cfg.use_defom_feature = cfg.depth_init = cfg.scale_update = false;
   cfg.hidden_dims = {32, 32, 32};
   cfg.n_gru_layers = 1;
+  return cfg;
+}
+
+tools::TrainBenchOptions tiny_step() {
   tools::TrainBenchOptions o;
   o.batch = 1;
   o.height = 32;
   o.width = 64;
   o.iters = 2;
   o.scale_iters = 0;
+  o.measure_peak = false;
+  return o;
+}
+
+}  // namespace
+
+TEST(TrainBench, PhasesAccountForTheStep) {
+  const auto cfg = tiny_model();
+  auto o = tiny_step();
   o.warmup = 0;  // the FLOP-counting forward warms up
   o.repeats = 2;
-  o.measure_peak = false;
   std::ostringstream log;
   const auto r = tools::run_train_benchmark(cfg, o, log);
   for (double t : {r.forward, r.loss, r.backward, r.optimizer}) EXPECT_GT(t, 0.0) << log.str();
@@ -40,19 +55,10 @@ TEST(TrainBench, PhasesAccountForTheStep) {
 }
 
 TEST(TrainBench, OperatorProfileShowsTheBackwardByShape) {
-  ModelConfig cfg;
-  cfg.use_defom_context = cfg.use_defom_feature = cfg.depth_init = cfg.scale_update = false;
-  cfg.hidden_dims = {32, 32, 32};
-  cfg.n_gru_layers = 1;
-  tools::TrainBenchOptions o;
-  o.batch = 1;
-  o.height = 32;
-  o.width = 64;
-  o.iters = 2;
-  o.scale_iters = 0;
+  const auto cfg = tiny_model();
+  auto o = tiny_step();
   o.warmup = 0;
   o.repeats = 1;
-  o.measure_peak = false;
   o.top_ops = 1000;
   std::ostringstream log;
   tools::run_train_benchmark(cfg, o, log);
