@@ -10,15 +10,17 @@
 
 namespace defom::models {
 
-bool cpu_has_bf16_kernels() {
-  return __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl") &&
-         __builtin_cpu_supports("avx512dq");
-}
-
-bool channels_last_is_faster() {
+namespace {
+// oneDNN's avx512_core ISA (and LibTorch's mkldnn_bf16_device_check).
+bool avx512_core() {
   return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
          __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512dq");
 }
+}  // namespace
+
+bool cpu_has_bf16_kernels() { return avx512_core(); }
+
+bool channels_last_is_faster() { return avx512_core(); }
 
 bool use_channels_last(const std::string& setting) {
   if (setting == "auto") return channels_last_is_faster();
