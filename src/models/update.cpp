@@ -73,18 +73,12 @@ torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<tor
   const bool inplace = !zr.requires_grad();
   zr = inplace ? zr.add_(c[0]).sigmoid_() : torch::sigmoid(zr + c[0]);
   const int64_t hd = h.size(1);
-  // With autograd, split rather than narrow: narrow's backward scatters into a fresh NCHW zero
+  // split, not narrow (the same views): narrow's backward scatters into a fresh NCHW zero
   // tensor, which turned the gate convolution's output gradient NCHW in channels-last training
   // (oneDNN then reordered it); split's backward concatenates in the gradients' own layout.
-  torch::Tensor z, r;
-  if (inplace) {
-    z = zr.narrow(1, 0, hd);
-    r = zr.narrow(1, hd, hd);
-  } else {
-    auto zr_parts = zr.split(hd, 1);
-    z = zr_parts[0];
-    r = zr_parts[1];
-  }
+  const auto zr_parts = zr.split(hd, 1);
+  const auto& z = zr_parts[0];
+  const auto& r = zr_parts[1];
   // q's input is [r*h, x]: overwrite the h part of hx (no second concatenation).
   if (inplace) {
     auto rh = hx.narrow(1, 0, hd);
