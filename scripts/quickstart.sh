@@ -34,11 +34,25 @@ BIN=./build
 DATA=datasets/Synthetic
 OUT=results/$RUN
 
-if ! grep -qs '"complete": true' "$DATA/defom_synth.json"; then
+# A set from an earlier quickstart (another disparity range, or Aloe crops among its textures) is
+# made again. The range stays below the Aloe pair's at quarter resolution (10.75-52.75 px): 56
+# trained worse in this budget (README).
+MAX_DISP=32
+MARKER="$DATA/defom_synth.json"
+if ! grep -qs '"complete": true' "$MARKER" || ! grep -qs '"held_out_textures"' "$MARKER" ||
+  ! grep -qs "\"max_disp\": $MAX_DISP.0," "$MARKER"; then
   OVERWRITE=""
-  [ -f "$DATA/defom_synth.json" ] && OVERWRITE="--overwrite"
+  [ -f "$MARKER" ] && OVERWRITE="--overwrite"
   echo "== generating the synthetic set in $DATA"
-  $BIN/defom_synth --out "$DATA" --train 400 --test 40 --size 96x192 --max-disp 32 --seed 0 $OVERWRITE
+  $BIN/defom_synth --out "$DATA" --train 400 --test 40 --size 96x192 --max-disp $MAX_DISP --seed 0 $OVERWRITE
+  # A run trained on the earlier set is kept, not resumed or reused.
+  for D in checkpoints/quickstart checkpoints/quickstart_full; do
+    if [ -d "$D" ]; then
+      KEPT="$D.before-$(date +%Y%m%d-%H%M%S)"
+      echo "== the earlier run in $D was trained on another set: moved to $KEPT"
+      mv "$D" "$KEPT"
+    fi
+  done
 fi
 
 CK=checkpoints/$RUN

@@ -86,6 +86,10 @@ nlohmann::json marker_json(const SynthOptions& opts, const SynthCounts& n, bool 
   j["max_objects"] = opts.max_objects;
   j["frames_per_sequence"] = opts.frames_per_sequence;
   j["texture_dir"] = opts.texture_dir;
+  // Recorded so that a tree made before the Aloe pair was held out can be told apart (quickstart.sh
+  // regenerates a tree without it).
+  j["held_out_textures"] =
+      std::vector<std::string>(std::begin(kSynthHeldOutTextures), std::end(kSynthHeldOutTextures));
   j["pairs"] = {{"FlyingThings3D/TRAIN", n.things_train},
                 {"Monkaa", n.monkaa},
                 {"Driving", n.driving},
@@ -198,7 +202,11 @@ std::vector<cv::Mat> load_synthetic_textures(const std::string& dir, int threads
     std::string ext = e.path().extension().string();
     std::transform(ext.begin(), ext.end(), ext.begin(),
                    [](unsigned char ch) { return static_cast<char>(std::tolower(ch)); });
-    if ((ext == ".jpg" || ext == ".jpeg" || ext == ".png") && e.is_regular_file(ec)) {
+    const std::string name = e.path().filename().string();
+    const bool held_out =
+        std::any_of(std::begin(kSynthHeldOutTextures), std::end(kSynthHeldOutTextures),
+                    [&](const char* h) { return name == h; });
+    if ((ext == ".jpg" || ext == ".jpeg" || ext == ".png") && !held_out && e.is_regular_file(ec)) {
       files.push_back(e.path().string());
     }
   }

@@ -146,8 +146,14 @@ struct SynthScene {
 // be empty). Deterministic.
 SynthScene render_synthetic_scene(const SynthOptions& opts, SynthPart part, int index,
                                   const std::vector<cv::Mat>& photos);
+// Files of the texture folder that are never textures: opencv-doc's Aloe pair and its ground truth
+// are the quickstart's real-image evaluation (defom_demo), so crops of them in the training set
+// would leak the test images into training.
+inline constexpr const char* kSynthHeldOutTextures[] = {"aloeL.jpg", "aloeR.jpg", "aloeGT.png"};
+
 // The photographs of `dir` as CV_8UC3 RGB (longest side at most 512; images below 64 pixels or
-// almost uniform are skipped), sorted by file name. Empty when `dir` is "" or not a folder.
+// almost uniform are skipped, and so are kSynthHeldOutTextures), sorted by file name. Empty when
+// `dir` is "" or not a folder.
 // Decoded by `threads` threads (<= 0: all cores); the result does not depend on it.
 std::vector<cv::Mat> load_synthetic_textures(const std::string& dir, int threads = 2);
 

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <opencv2/imgcodecs.hpp>
 #include <set>
 #include <sstream>
 
@@ -148,6 +149,7 @@ TEST(Synth, TreeIsListedByTheSceneFlowReaders) {
   }
   EXPECT_EQ(tree_files(o.out).size(), 9u * 6u + 1u);  // + defom_synth.json
   EXPECT_NE(slurp(o.out + "/defom_synth.json").find("\"complete\": true"), std::string::npos);
+  EXPECT_NE(slurp(o.out + "/defom_synth.json").find("\"held_out_textures\""), std::string::npos);
 
   // Training: FlyingThings3D TRAIN + Monkaa + Driving, clean then final.
   const auto train = make_sceneflow(o.out);
@@ -417,6 +419,18 @@ TEST(Synth, ProceduralTexturesWithoutPhotos) {
   cv::Scalar mean, stddev;
   cv::meanStdDev(l, mean, stddev);
   EXPECT_GT(stddev[0], 5.0);  // textured, not flat
+}
+
+// The Aloe pair is the quickstart's real-image test: never a texture, whatever else the folder has.
+TEST(Synth, TheAloeEvaluationPairIsNotATexture) {
+  TempTree t;
+  const std::string dir = t.path("photos");
+  fs::create_directories(dir);
+  cv::Mat noise(96, 96, CV_8UC3);
+  cv::randu(noise, cv::Scalar::all(0), cv::Scalar::all(255));
+  for (const char* name : {"aloeL.jpg", "aloeR.jpg", "aloeGT.png", "aloe_other.png", "z.png"})
+    ASSERT_TRUE(cv::imwrite(dir + "/" + name, noise)) << name;
+  EXPECT_EQ(load_synthetic_textures(dir).size(), 2u);  // aloe_other.png and z.png
 }
 
 TEST(Synth, OverwriteOnlyAnEarlierSyntheticTree) {
