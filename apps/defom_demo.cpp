@@ -8,6 +8,7 @@
 #include <iostream>
 
 #include "data/datasets.h"
+#include "data/synth.h"
 #include "eval/evaluate.h"
 #include "eval/visualize.h"
 #include "io/config_cli.h"
@@ -22,8 +23,10 @@ int main(int argc, char** argv) {
   defom::ConfigOptions config_opts;
   defom::add_config_options(app, config_opts);
   std::vector<std::string> ckpts, names;
-  const std::string doc = "/usr/share/doc/opencv-doc/examples/data/";
-  std::string left = doc + "aloeL.jpg", right = doc + "aloeR.jpg", gt = doc + "aloeGT.png",
+  // The Aloe pair, which defom_synth holds out of its textures (the same list, so the two agree).
+  const std::string doc = std::string(defom::data::kSynthTextureDir) + "/";
+  const auto& aloe = defom::data::kSynthHeldOutTextures;
+  std::string left = doc + aloe[0], right = doc + aloe[1], gt = doc + aloe[2],
               out = "results/quickstart";
   double scale = 0.25;
   bool no_synthetic = false;

@@ -147,8 +147,9 @@ struct SynthScene {
 SynthScene render_synthetic_scene(const SynthOptions& opts, SynthPart part, int index,
                                   const std::vector<cv::Mat>& photos);
 // Files of the texture folder that are never textures: opencv-doc's Aloe pair and its ground truth
-// are the quickstart's real-image evaluation (defom_demo), so crops of them in the training set
-// would leak the test images into training.
+// (left, right, ground truth: defom_demo's default real pair is built from this list), the
+// quickstart's real-image evaluation, so crops of them in the training set would leak the test
+// images into training.
 inline constexpr const char* kSynthHeldOutTextures[] = {"aloeL.jpg", "aloeR.jpg", "aloeGT.png"};
 
 // The photographs of `dir` as CV_8UC3 RGB (longest side at most 512; images below 64 pixels or
