@@ -31,6 +31,10 @@ int main(int argc, char** argv) {
   app.add_option("--seed", o.seed, "random seed")->capture_default_str();
   app.add_option("--max-disp", o.max_disp, "every disparity lies in (0, max-disp)")
       ->capture_default_str();
+  app.add_option("--disp-shift", o.disp_shift,
+                 "raise each scene's disparities by a random shift in [0, disp-shift) px, the "
+                 "scene laid out below max-disp - shift (near scenes without a far background)")
+      ->capture_default_str();
   app.add_option("--objects-min", o.min_objects, "fewest objects per FlyingThings3D scene")
       ->capture_default_str();
   app.add_option("--objects-max", o.max_objects, "most objects per FlyingThings3D scene")
@@ -55,6 +59,10 @@ int main(int argc, char** argv) {
                "also write the TEST pairs as a raw calibrated camera takes them: <out>/rig/ "
                "(rig.yml, raw/{left,right}/<k>.png, disparity/ and depth/<k>.pfm of the "
                "rectified left view), for defom_infer --calib");
+  bool check = false;
+  app.add_flag("--check", check,
+               "write nothing: exit 0 when --out already holds a complete set made with these "
+               "options (its defom_synth.json), else print the first difference and exit 3");
   CLI11_PARSE(app, argc, argv);
   try {
     int h = 0, w = 0;
@@ -67,6 +75,11 @@ int main(int argc, char** argv) {
     o.photometric = !no_photometric;
     o.final_pass = !no_final;
     if (no_photos) o.texture_dir.clear();
+    if (check) {
+      const std::string why = defom::data::synthetic_output_difference(o);
+      std::cout << "defom_synth: " << (why.empty() ? o.out + " is up to date" : why) << "\n";
+      return why.empty() ? 0 : 3;
+    }
     const defom::data::SynthReport r = defom::data::generate_synthetic(o, &std::cerr);
     const int total = r.things_train + r.monkaa + r.driving + r.things_test;
     if (o.layout == "list") {

@@ -1,6 +1,7 @@
 # The embedded default (scripts/quickstart.sh): the paper's baseline variant (RAFT-Stereo with 2
 # correlation levels, no Depth Anything V2: a fresh machine has no DAv2 weights) trained on the
-# synthetic Scene Flow tree that defom_synth writes, at a small crop, for 800 steps: about ten
+# synthetic Scene Flow tree that defom_synth writes (near scenes: --max-disp 32 --disp-shift 16,
+# scripts/quickstart.sh; the README's curriculum table), at a small crop, for 800 steps: ~ten
 # minutes on 2 CPU cores with AVX-512 (~2.3 samples/s, channels-last), 24-28 on 2 AVX2 cores
 # (0.95-1.2 samples/s measured, NCHW: train.channels_last auto). Evaluated on the synthetic TEST
 # split (the "things" protocol) and on the Aloe pair of opencv-doc (never a texture of the set).
@@ -22,8 +23,9 @@ train:
   bn_mode: train
   batch_size: 2
   num_steps: 800
-  # 2.5x the Scene Flow recipe's 2e-4, for a run of 800 steps: Aloe EPE 3.376 -> 3.083, Bad1/2/3
-  # 65.4/43.0/31.2 -> 56.7/37.2/28.1; synthetic EPE 3.112 -> 3.228, Bad2 42.1 -> 38.8 (README).
+  # 2.5x the Scene Flow recipe's 2e-4, for a run of 800 steps (on the unshifted set): Aloe EPE
+  # 3.376 -> 3.083, Bad1/2/3 65.4/43.0/31.2 -> 56.7/37.2/28.1; synthetic EPE 3.112 -> 3.228,
+  # Bad2 42.1 -> 38.8 (README).
   lr: 5.0e-4
   image_size: [64, 128]
   train_iters: 6

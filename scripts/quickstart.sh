@@ -34,17 +34,16 @@ BIN=./build
 DATA=datasets/Synthetic
 OUT=results/$RUN
 
-# A set from an earlier quickstart (another disparity range, or Aloe crops among its textures) is
-# made again. The range stays below the Aloe pair's at quarter resolution (10.75-52.75 px): 56
-# trained worse in this budget (README).
-MAX_DISP=32
-MARKER="$DATA/defom_synth.json"
-if ! grep -qs '"complete": true' "$MARKER" || ! grep -qs '"held_out_textures"' "$MARKER" ||
-  ! grep -qs "\"max_disp\": $MAX_DISP.0," "$MARKER"; then
+# Near scenes: each scene's disparities raised by up to 16 px, all below 32 (README: this trains
+# the baseline to beat SGBM on Aloe; a wider range trained worse in this budget).
+# A set from an earlier quickstart (other options, or Aloe crops among its textures) is made
+# again: defom_synth --check compares the set's defom_synth.json with these options.
+SYNTH=(--out "$DATA" --train 400 --test 40 --size 96x192 --max-disp 32 --disp-shift 16 --seed 0)
+if ! WHY=$($BIN/defom_synth "${SYNTH[@]}" --check); then
   OVERWRITE=""
-  [ -f "$MARKER" ] && OVERWRITE="--overwrite"
-  echo "== generating the synthetic set in $DATA"
-  $BIN/defom_synth --out "$DATA" --train 400 --test 40 --size 96x192 --max-disp $MAX_DISP --seed 0 $OVERWRITE
+  [ -f "$DATA/defom_synth.json" ] && OVERWRITE="--overwrite"
+  echo "== generating the synthetic set in $DATA (${WHY#defom_synth: })"
+  $BIN/defom_synth "${SYNTH[@]}" $OVERWRITE
   # A run trained on the earlier set is kept, not resumed or reused.
   for D in checkpoints/quickstart checkpoints/quickstart_full; do
     if [ -d "$D" ]; then

@@ -77,6 +77,8 @@ nlohmann::json marker_json(const SynthOptions& opts, const SynthCounts& n, bool 
   j["height"] = opts.height;
   j["width"] = opts.width;
   j["max_disp"] = opts.max_disp;
+  // Only when set: a set made before the option existed is the same set as one made without it.
+  if (opts.disp_shift > 0) j["disp_shift"] = opts.disp_shift;
   j["photometric"] = opts.photometric;
   j["final_pass"] = opts.final_pass;
   j["integer_disparity"] = opts.integer_disparity;
@@ -120,6 +122,9 @@ SynthCounts synthetic_counts(const SynthOptions& o) {
   if (o.height < 16 || o.width < 16) bad("image size must be at least 16x16");
   if (!(o.max_disp >= 4.0f) || o.max_disp > static_cast<float>(o.width)) {
     bad("max_disp must lie in [4, width]");
+  }
+  if (!(o.disp_shift >= 0.0f) || o.disp_shift > o.max_disp - 4.0f) {
+    bad("disp_shift must lie in [0, max_disp - 4]");
   }
   if (o.min_objects < 0 || o.max_objects < o.min_objects || o.max_objects > 1000) {
     bad("need 0 <= min_objects <= max_objects <= 1000");
@@ -257,7 +262,17 @@ SynthScene render_synthetic_scene(const SynthOptions& opts, SynthPart part, int 
   synthetic_counts(opts);  // validates the options
   const Frame f = frame_of(opts);
   Rng rng(scene_seed(opts.seed, part, index, 0));
-  std::vector<Layer> layers = make_layers(rng, opts, part, f);
+  // The shift has its own stream, so that a shifted set keeps the unshifted set's layouts.
+  double shift = 0;
+  if (opts.disp_shift > 0) {
+    Rng srng(scene_seed(opts.seed, part, index, 2));
+    shift = srng.uniform(0.0, opts.disp_shift);
+    if (opts.integer_disparity) shift = std::floor(shift);
+  }
+  Frame laid_out = f;
+  laid_out.max_disp = f.max_disp - shift;
+  std::vector<Layer> layers = make_layers(rng, opts, part, laid_out);
+  for (Layer& l : layers) l.a += shift;  // d = a + b x + c y: the whole scene nearer by `shift`
   for (Layer& l : layers) l.tex = make_texture(rng, photos, l.y1 - l.y0 + 1, l.x1 - l.x0 + 2);
   SynthScene s;
   render(layers, f, s);
@@ -267,6 +282,36 @@ SynthScene render_synthetic_scene(const SynthOptions& opts, SynthPart part, int 
     photometric_jitter(prng, s.right);
   }
   return s;
+}
+
+std::string synthetic_output_difference(const SynthOptions& opts) {
+  const nlohmann::json want = marker_json(opts, synthetic_counts(opts), true);
+  const fs::path marker = fs::path(opts.out) / "defom_synth.json";
+  std::error_code ec;
+  if (!fs::is_regular_file(marker, ec)) return "no " + marker.string();
+  nlohmann::json got;
+  try {
+    got = nlohmann::json::parse(io::read_file_bytes(marker.string(), std::size_t(1) << 20));
+  } catch (const std::exception& e) {
+    return marker.string() + " is unreadable (" + e.what() + ")";
+  }
+  if (!got.is_object()) return marker.string() + " is not a JSON object";
+  if (!got.contains("complete") || got["complete"] != true)
+    return marker.string() + ": an unfinished generation";
+  for (const auto& [key, value] : want.items()) {
+    if (!got.contains(key)) {
+      return marker.string() + ": no " + key +
+             " recorded (made without it or by an older defom_synth)";
+    }
+    if (got[key] != value) {
+      return marker.string() + ": " + key + " " + got[key].dump() + ", asked " + value.dump();
+    }
+  }
+  for (const auto& [key, value] : got.items()) {
+    if (!want.contains(key))
+      return marker.string() + ": " + key + " " + value.dump() + ", not asked";
+  }
+  return "";
 }
 
 SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress) {

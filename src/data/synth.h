@@ -68,6 +68,12 @@ struct SynthOptions {
   // Gain/bias/gamma jitter and slight noise, independently per view (clean and final pass).
   bool photometric = true;
   float max_disp = 64;  // every disparity lies in (0, max_disp)
+  // Each scene's disparities are raised by a random shift in [0, disp_shift) px, the scene laid
+  // out in (0, max_disp - shift) first, so that every disparity still lies in (0, max_disp). A
+  // shifted scene has no far background: near scenes as Middlebury's (the Aloe pair at quarter
+  // resolution lies in 10.75-52.75 px), or cameras whose principal points differ (Middlebury's
+  // doffs). 0 (the default) draws nothing: the same scenes as before the option existed.
+  float disp_shift = 0;
   // Objects per FlyingThings3D scene; Monkaa (larger objects) and Driving use half as many.
   int min_objects = 5, max_objects = 15;
   int frames_per_sequence = 10;
@@ -124,7 +130,8 @@ struct SynthPair {
 
 // Part sizes resolved from the options (monkaa/driving -1 -> automatic); throws
 // std::invalid_argument on invalid options (negative counts, parts that do not fit in `train`,
-// a size below 16x16, max_disp not in [4, width], min/max_objects out of order, ...).
+// a size below 16x16, max_disp not in [4, width], disp_shift not in [0, max_disp - 4],
+// min/max_objects out of order, ...).
 struct SynthCounts {
   int things_train = 0, monkaa = 0, driving = 0, things_test = 0;
 };
@@ -173,5 +180,14 @@ std::size_t write_synthetic_rig(const SynthOptions& opts, std::ostream* progress
 // std::invalid_argument for invalid options, std::runtime_error for I/O problems or an existing
 // output without `overwrite`.
 SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress = nullptr);
+
+// Why `opts.out` does not hold what generate_synthetic(opts) would write: "" when its
+// defom_synth.json records a complete generation with exactly these options (every recorded
+// field: size, counts, seed, disparity range and shift, textures and the held-out list, passes,
+// layout), else one line naming the first difference (no marker, an unfinished generation, a
+// field recorded with another value or not at all by an older defom_synth). Reads nothing but the
+// marker; the worker thread count is not an option of the output. Throws std::invalid_argument
+// for invalid options.
+std::string synthetic_output_difference(const SynthOptions& opts);
 
 }  // namespace defom::data

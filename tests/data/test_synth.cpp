@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <set>
 #include <sstream>
@@ -340,6 +341,99 @@ TEST(Synth, DisparitiesArePositiveAndBelowMaxDisp) {
   EXPECT_FLOAT_EQ(lo, rep.min_disp);
   EXPECT_FLOAT_EQ(hi, rep.max_disp);
   EXPECT_GT(hi - lo, 0.3f * o.max_disp);  // a real range, not one plane
+}
+
+// --disp-shift: each scene nearer by its own shift (no far background), every disparity still in
+// (0, max_disp), the ground truth as exact as without it.
+TEST(Synth, ShiftedScenesAreNearerAndStayBelowMaxDisp) {
+  SynthOptions o = tiny("/unused");
+  o.photometric = false;
+  const auto photos = load_synthetic_textures(o.texture_dir);
+  SynthOptions shifted = o;
+  shifted.disp_shift = 16;
+  // Unshifted, a scene's nearest-to-zero disparity is its background's: below 0.2 max_disp.
+  const float far = 0.2f * o.max_disp;
+  int near_scenes = 0, scenes = 0;
+  for (const SynthPart part : {SynthPart::ThingsTrain, SynthPart::Monkaa, SynthPart::Driving}) {
+    for (int i = 0; i < 12; ++i, ++scenes) {
+      const std::string what =
+          "part " + std::to_string(static_cast<int>(part)) + " scene " + std::to_string(i);
+      double lo0, hi0, lo, hi;
+      const SynthScene s0 = render_synthetic_scene(o, part, i, photos);
+      cv::minMaxLoc(s0.disp_left, &lo0, &hi0);
+      EXPECT_LT(lo0, far) << what;
+      const SynthScene s = render_synthetic_scene(shifted, part, i, photos);
+      for (const cv::Mat* d : {&s.disp_left, &s.disp_right}) {
+        cv::minMaxLoc(*d, &lo, &hi);
+        EXPECT_GT(lo, 0.0) << what;
+        EXPECT_LT(hi, o.max_disp) << what;
+      }
+      cv::minMaxLoc(s.disp_left, &lo, &hi);
+      if (lo > far) ++near_scenes;
+      EXPECT_GT(check_right_to_left(s, s.left, s.right, s.disp_left, s.disp_right, 1e-2, what),
+                s.left.total() / 2)
+          << what;
+    }
+  }
+  // A shift is uniform in [0, 16): above `far` (4.8) in ~70 % of the scenes, less what the
+  // background adds; measured: 28 of 36.
+  EXPECT_GE(near_scenes, scenes / 2) << near_scenes << " of " << scenes;
+  shifted.disp_shift = o.max_disp - 3;
+  EXPECT_THROW(synthetic_counts(shifted), std::invalid_argument);
+  shifted.disp_shift = -1;
+  EXPECT_THROW(synthetic_counts(shifted), std::invalid_argument);
+}
+
+// defom_synth --check (quickstart.sh asks it whether to make its set again).
+TEST(Synth, AnOutputIsCurrentOnlyForTheOptionsThatMadeIt) {
+  TempTree t;
+  SynthOptions o = tiny(t.path("S"));
+  o.train = 3;
+  o.test = 1;
+  o.final_pass = false;
+  EXPECT_NE(synthetic_output_difference(o).find("no "), std::string::npos);
+  generate_synthetic(o);
+  EXPECT_EQ(synthetic_output_difference(o), "");
+  o.threads = 1;  // not an option of the output
+  EXPECT_EQ(synthetic_output_difference(o), "");
+  const auto differs_in = [&](SynthOptions other, const std::string& key) {
+    const std::string why = synthetic_output_difference(other);
+    EXPECT_NE(why.find(key), std::string::npos) << "'" << why << "' should name " << key;
+  };
+  SynthOptions other = o;
+  other.max_disp = 20;
+  differs_in(other, "max_disp 24.0, asked 20.0");
+  other = o;
+  other.disp_shift = 4;
+  differs_in(other, "disp_shift");  // not recorded when 0: asked, not found
+  other = o;
+  other.seed = 8;
+  differs_in(other, "seed");
+  other = o;
+  other.train = 4;
+  differs_in(other, "pairs");
+  // A marker of an older defom_synth (no held-out list), an unfinished one, a corrupt one.
+  const std::string marker = o.out + "/defom_synth.json";
+  const std::string written = slurp(marker);
+  nlohmann::json j = nlohmann::json::parse(written);
+  j.erase("held_out_textures");
+  std::ofstream(marker) << j.dump(2);
+  differs_in(o, "no held_out_textures");
+  j = nlohmann::json::parse(written);
+  j["complete"] = false;
+  std::ofstream(marker) << j.dump(2);
+  differs_in(o, "unfinished");
+  std::ofstream(marker) << written.substr(0, written.size() / 2);
+  differs_in(o, "unreadable");
+  std::ofstream(marker) << written;
+  EXPECT_EQ(synthetic_output_difference(o), "");
+  // Found, not asked: a shifted set is not the unshifted one.
+  other = o;
+  other.disp_shift = 4;
+  other.overwrite = true;
+  generate_synthetic(other);
+  EXPECT_EQ(synthetic_output_difference(other), "");
+  differs_in(o, "disp_shift 4.0, not asked");
 }
 
 TEST(Synth, SameSeedSameBytesWhateverTheThreadsDifferentSeedDiffers) {
