@@ -69,6 +69,9 @@ const char* part_name(SynthPart p) {
   return "?";
 }
 
+// The marker generate_synthetic writes and synthetic_output_difference reads.
+fs::path marker_path(const std::string& out) { return fs::path(out) / "defom_synth.json"; }
+
 nlohmann::json marker_json(const SynthOptions& opts, const SynthCounts& n, bool complete) {
   nlohmann::json j;
   j["generator"] = "defom_synth";
@@ -286,7 +289,7 @@ SynthScene render_synthetic_scene(const SynthOptions& opts, SynthPart part, int 
 
 std::string synthetic_output_difference(const SynthOptions& opts) {
   const nlohmann::json want = marker_json(opts, synthetic_counts(opts), true);
-  const fs::path marker = fs::path(opts.out) / "defom_synth.json";
+  const fs::path marker = marker_path(opts.out);
   std::error_code ec;
   if (!fs::is_regular_file(marker, ec)) return "no " + marker.string();
   nlohmann::json got;
@@ -320,7 +323,7 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   const SynthCounts counts = synthetic_counts(opts);
   const std::vector<SynthPair> pairs = synthetic_layout(opts);
   const fs::path out(opts.out);
-  const fs::path marker = out / "defom_synth.json";
+  const fs::path marker = marker_path(opts.out);
   if (opts.layout != "sceneflow" && opts.layout != "list")
     throw std::invalid_argument("synth: unknown layout '" + opts.layout +
                                 "' (expected sceneflow or list)");
