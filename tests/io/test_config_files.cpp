@@ -182,6 +182,27 @@ TEST(ConfigFiles, TrainingLayoutIsNchwForParityAndAutoForTheQuickstart) {
         << name;
 }
 
+TEST(ConfigFiles, Bf16CheckFineTunesTheQuickstartModelAndChangesNothingElse) {
+  // scripts/bf16_check.sh compares its runs with the quickstart's model: the same recipe but for
+  // the starting weights, a short schedule at a small crop, and the logging.
+  const Config q = defom::load_config({kSource + "/configs/quickstart.yaml"});
+  const Config b = defom::load_config({kSource + "/configs/bf16_check.yaml"});
+  EXPECT_EQ(b.train.restore_ckpt, "checkpoints/quickstart/quickstart.pth");
+  EXPECT_EQ(b.train.image_size, (std::vector<int>{32, 64}));
+  EXPECT_EQ(b.train.num_steps, 80);
+  EXPECT_DOUBLE_EQ(b.train.lr, 2e-4);
+  EXPECT_EQ(b.model.precision, "fp32");  // the script sets it per run
+  Config b_as_q = b;
+  b_as_q.train.name = q.train.name;
+  b_as_q.train.restore_ckpt = q.train.restore_ckpt;
+  b_as_q.train.image_size = q.train.image_size;
+  b_as_q.train.num_steps = q.train.num_steps;
+  b_as_q.train.lr = q.train.lr;
+  b_as_q.train.log_freq = q.train.log_freq;
+  b_as_q.train.save_latest_ckpt_freq = q.train.save_latest_ckpt_freq;
+  EXPECT_EQ(b_as_q, q);
+}
+
 TEST(ConfigFiles, SceneFlowIsTheReferenceRecipe) {
   const Config c = defom::load_config({kSource + "/configs/sceneflow.yaml"});
   EXPECT_EQ(c.model.dinov2_encoder, "vits");
