@@ -54,35 +54,38 @@ train() {
   fi
 }
 
-# score NAME PRECISION: the TEST split's row (EPE, Bad1, Bad2, Bad3), the JSON kept in $OUT.
+# score TRAINED SEED SCORED: the run trained in TRAINED with SEED scored on the TEST split in
+# SCORED (the JSON and log kept in $OUT); appends its table row and sets EPE. Not run in a
+# subshell, so that a failure stops the script.
+ROWS=()
 score() {
-  local json="$OUT/$1_eval_$2.json"
+  local name="bf16_check_$1_s$2"
+  local log="$OUT/${name}_eval_$3.log" json="$OUT/${name}_eval_$3.json"
   if [ ! -f "$json" ]; then
-    echo "== scoring $1 in $2" >&2
-    $BIN/defom_eval --config "$CONFIG" --set data.roots.sceneflow="$DATA" --set model.precision="$2" \
-      --ckpt "checkpoints/$1/$1.pth" --dataset things --json "$json.tmp" > "$OUT/$1_eval_$2.log" 2>&1 ||
-      { echo "bf16_check: defom_eval failed, see $OUT/$1_eval_$2.log" >&2; exit 1; }
+    echo "== scoring $name in $3" >&2
+    $BIN/defom_eval --config "$CONFIG" --set data.roots.sceneflow="$DATA" --set model.precision="$3" \
+      --ckpt "checkpoints/$name/$name.pth" --dataset things --json "$json.tmp" > "$log" 2>&1 ||
+      { echo "bf16_check: defom_eval failed, see $log" >&2; exit 1; }
     mv "$json.tmp" "$json"
   fi
-  grep '^| FlyingThings' "$OUT/$1_eval_$2.log" | awk -F'|' '{gsub(/ /, ""); print $5, $7, $8, $9}'
+  local epe b1 b2 b3
+  read -r epe b1 b2 b3 <<< "$(grep '^| FlyingThings' "$log" | awk -F'|' '{gsub(/ /, ""); print $5, $7, $8, $9}')"
+  [ -n "$b3" ] || { echo "bf16_check: no FlyingThings row in $log" >&2; exit 1; }
+  ROWS+=("| $1 | $2 | $3 | $epe | $b1 | $b2 | $b3 |")
+  EPE=$epe
 }
 
-ROWS=()
-declare -A FP32_EPE
+declare -A FP32_EPE BF16_EPE
 for S in $FP32_SEEDS; do
   train fp32 "$S"
-  read -r EPE B1 B2 B3 < <(score "bf16_check_fp32_s$S" fp32)
+  score fp32 "$S" fp32
   FP32_EPE[$S]=$EPE
-  ROWS+=("| fp32 | $S | fp32 | $EPE | $B1 | $B2 | $B3 |")
 done
-declare -A BF16_EPE
 for S in $BF16_SEEDS; do
   train bf16 "$S"
-  read -r EPE B1 B2 B3 < <(score "bf16_check_bf16_s$S" fp32)
+  score bf16 "$S" fp32
   BF16_EPE[$S]=$EPE
-  ROWS+=("| bf16 | $S | fp32 | $EPE | $B1 | $B2 | $B3 |")
-  read -r EPE B1 B2 B3 < <(score "bf16_check_bf16_s$S" bf16)
-  ROWS+=("| bf16 | $S | bf16 | $EPE | $B1 | $B2 | $B3 |")
+  score bf16 "$S" bf16
 done
 
 # The spread is the range of the fp32 seeds' EPEs; a bf16 run is within it when it differs from
