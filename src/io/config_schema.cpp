@@ -43,6 +43,7 @@ const std::vector<Field>& fields() {
       DEFOM_FIELD(model, drop_path_rate),
       DEFOM_FIELD(model, dav2_checkpoint),
       DEFOM_FIELD(model, precision),
+      DEFOM_FIELD(model, winograd),
       DEFOM_FIELD(train, name),
       DEFOM_FIELD(train, batch_size),
       DEFOM_FIELD(train, lr),

@@ -188,6 +188,9 @@ std::vector<Problem> check(const Config& cfg) {
   if (!(m.drop_path_rate >= 0 && m.drop_path_rate < 1))
     c.add("model.drop_path_rate", "must be in [0, 1)");
   c.one_of<std::string>("model.precision", m.precision, {"fp32", "bf16"}, "must be fp32 or bf16");
+  if (m.winograd && m.precision != "fp32")
+    c.add("model.winograd",
+          "is an fp32 algorithm; with model.precision " + m.precision + " set it to false");
   if (!m.scale_update && (t.scale_iters > 0 || e.scale_iters > 0))
     c.add("model.scale_update",
           "is false but train.scale_iters = " + std::to_string(t.scale_iters) +

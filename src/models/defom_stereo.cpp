@@ -8,6 +8,7 @@
 #include <set>
 #include <stdexcept>
 
+#include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
 
 namespace defom::models {
@@ -184,6 +185,9 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   const bool bf16 = cfg.precision == "bf16";
   std::optional<AutocastScope> autocast;
   if (bf16) autocast.emplace(true);
+  // model.winograd: the update blocks' 3x3 convolutions (models/update.cpp) by F(4x4, 3x3), in
+  // an NCHW model (it takes NCHW input; a channels-last model would reorder every one).
+  const WinogradScope winograd(cfg.winograd && !bf16 && !channels_last);
 
   DefomEncoderOutput dav2;
   StageRange t_dav2("defom::dav2");

@@ -14,7 +14,7 @@ namespace defom::models {
 
 struct DispHeadImpl : torch::nn::Module {
   DispHeadImpl(int64_t input_dim, int64_t hidden_dim);
-  torch::Tensor forward(const torch::Tensor& x) { return conv2(conv1(x).relu_()); }
+  torch::Tensor forward(const torch::Tensor& x);
   torch::nn::Conv2d conv1{nullptr}, conv2{nullptr};
 };
 TORCH_MODULE(DispHead);

@@ -34,7 +34,8 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
       << model->count_parameters(true) / 1e6 << "M trainable parameters; batch " << opts.batch
       << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("
       << opts.scale_iters << " scale updates); BatchNorm " << opts.bn_mode << "; "
-      << (opts.channels_last ? "channels-last" : "NCHW") << "; " << cfg.precision << "; "
+      << (opts.channels_last ? "channels-last" : "NCHW") << "; " << cfg.precision
+      << (cfg.winograd && !opts.channels_last ? " (Winograd update convolutions)" : "") << "; "
       << torch::get_num_threads() << " threads\n";
   auto step = [&](train::StepTimes* t) {
     train::train_step(model, *opt, left, right, gt, valid, opts.iters, opts.scale_iters, 2e-4, 1.0,

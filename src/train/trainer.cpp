@@ -163,7 +163,9 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
       << (cfg_.model.uses_dav2() ? "" : " (no DAv2: RAFT-Stereo baseline)") << ", " << std::fixed
       << std::setprecision(2) << model_->count_parameters(true) / 1e6 << "M trainable parameters ("
       << model_->count_parameters(false) / 1e6 << "M total); "
-      << (model_->channels_last ? "channels-last" : "NCHW") << ", " << cfg_.model.precision << "\n";
+      << (model_->channels_last ? "channels-last" : "NCHW") << ", " << cfg_.model.precision
+      << (cfg_.model.winograd && !model_->channels_last ? " (Winograd update convolutions)" : "")
+      << "\n";
 }
 
 Trainer::~Trainer() = default;

@@ -397,6 +397,7 @@ TEST(ConfigValidate, OutOfRangeValuesNameTheKey) {
       {{"model.idepth_scale=0"}, "model.idepth_scale", "> 0"},
       {{"model.drop_path_rate=1.0"}, "model.drop_path_rate", "[0, 1)"},
       {{"model.precision=fp16"}, "model.precision", "fp32 or bf16"},
+      {{"model.precision=bf16", "model.winograd=true"}, "model.winograd", "fp32 algorithm"},
       {{"train.lr=0"}, "train.lr", "> 0"},
       {{"train.lr=.nan"}, "train.lr", "finite"},
       {{"train.wdecay=-.inf"}, "train.wdecay", "finite"},

@@ -6,6 +6,7 @@
 #include "models/corr.h"
 #include "models/defom_stereo.h"
 #include "models/fill.h"
+#include "models/kernels/winograd_conv.h"
 
 using namespace defom;
 using namespace defom::models;
@@ -116,11 +117,16 @@ TEST(DanV2IoSize, MatchesReferenceVectors) {
   }
 }
 
-TEST(ModelGolden, TrainItersWithIntermediates) {
+class ModelGolden : public ::testing::TestWithParam<bool> {};
+
+TEST_P(ModelGolden, TrainItersWithIntermediates) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("model_vits_64x128_train_iters.json");
   auto g = golden_tensors("model_vits_64x128_train_iters.pt");
-  auto model = filled_model(model_config_from_json(j.at("model")));
+  auto cfg = model_config_from_json(j.at("model"));
+  cfg.winograd = GetParam();
+  auto model = filled_model(cfg);
+  WinogradEverywhereScope everywhere;  // the golden images are below Winograd's size threshold
   torch::NoGradGuard ng;
   Trace trace;
   auto preds = model->forward(g["input.left"], g["input.right"], j.at("iters"), j.at("scale_iters"),
@@ -148,25 +154,45 @@ TEST(ModelGolden, TrainItersWithIntermediates) {
   }
 }
 
-class TestModeGolden : public ::testing::TestWithParam<bool> {};
+enum class Variant { Contiguous, ChannelsLast, Winograd };
+// The same with the update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) (model.winograd).
+INSTANTIATE_TEST_SUITE_P(Convolutions, ModelGolden, ::testing::Values(false, true),
+                         [](const auto& info) { return info.param ? "Winograd" : "Direct"; });
 
-// Parity holds in both memory formats (channels-last is what inference uses).
+class TestModeGolden : public ::testing::TestWithParam<Variant> {};
+
+// Parity holds in both memory formats (channels-last is what inference uses) and with the
+// update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) (model.winograd, NCHW).
 TEST_P(TestModeGolden, Batch2TestMode32Iterations) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("model_vits_b2_96x160_test.json");
   auto g = golden_tensors("model_vits_b2_96x160_test.pt");
-  auto model = filled_model(model_config_from_json(j.at("model")));
-  if (GetParam()) model->to_channels_last();
+  auto cfg = model_config_from_json(j.at("model"));
+  cfg.winograd = GetParam() == Variant::Winograd;
+  auto model = filled_model(cfg);
+  if (GetParam() == Variant::ChannelsLast) model->to_channels_last();
+  WinogradEverywhereScope everywhere;  // the golden images are below Winograd's size threshold
   torch::InferenceMode im;
   auto preds =
       model->forward(g["input.left"], g["input.right"], j.at("iters"), j.at("scale_iters"), true);
   ASSERT_EQ(preds.size(), 1u);
-  EXPECT_LT(max_abs_error(preds[0], g["output.disp"]), 1e-3);
+  const double err = max_abs_error(preds[0], g["output.disp"]);
+  std::printf("max |d - reference| %.3g px\n", err);
+  EXPECT_LT(err, 1e-3);
 }
 
-INSTANTIATE_TEST_SUITE_P(MemoryFormat, TestModeGolden, ::testing::Values(false, true),
+INSTANTIATE_TEST_SUITE_P(Variants, TestModeGolden,
+                         ::testing::Values(Variant::Contiguous, Variant::ChannelsLast,
+                                           Variant::Winograd),
                          [](const auto& info) {
-                           return info.param ? "ChannelsLast" : "Contiguous";
+                           switch (info.param) {
+                             case Variant::ChannelsLast:
+                               return "ChannelsLast";
+                             case Variant::Winograd:
+                               return "Winograd";
+                             default:
+                               return "Contiguous";
+                           }
                          });
 
 // model.precision bf16 is an approximation: its cost against the reference's fp32 output is

@@ -9,6 +9,7 @@
 #include "golden.h"
 #include "models/defom_stereo.h"
 #include "models/fill.h"
+#include "models/kernels/winograd_conv.h"
 #include "train/loss.h"
 #include "train/schedule.h"
 #include "train/step.h"
@@ -153,11 +154,17 @@ std::map<std::string, torch::Tensor> snapshot(models::DEFOMStereo& model) {
 
 }  // namespace
 
-TEST(TrainStep, MatchesReferenceStep) {
+class TrainStepConvolutions : public ::testing::TestWithParam<bool> {};
+
+// model.winograd (the update blocks' 3x3 convolutions by F(4x4, 3x3)) is held to the same bars.
+TEST_P(TrainStepConvolutions, MatchesReferenceStep) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("train_step_vits.json");
   auto g = golden_tensors("train_step_vits.pt");
-  models::DEFOMStereo model(defom::testing::golden_model_config(j));
+  auto cfg = defom::testing::golden_model_config(j);
+  cfg.winograd = GetParam();
+  models::DEFOMStereo model(cfg);
+  models::WinogradEverywhereScope everywhere;  // the golden images are below its size threshold
   models::fill_deterministic(*model);
   model->train();
   model->freeze_bn();
@@ -182,6 +189,9 @@ TEST(TrainStep, MatchesReferenceStep) {
   expect_step_matches(stats, model, g, "", j.at("metrics"), j.at("iters"), keys, before, before,
                       "param_after_step.", 0);
 }
+
+INSTANTIATE_TEST_SUITE_P(Convolutions, TrainStepConvolutions, ::testing::Values(false, true),
+                         [](const auto& info) { return info.param ? "Winograd" : "Direct"; });
 
 TEST(TrainStep, MatchesReferenceWithBatchNormTraining) {
   // Two consecutive steps with BatchNorm in training mode, as the authors' runs train

@@ -1,0 +1,434 @@
+#include "models/kernels/winograd_conv.h"
+
+#include <ATen/Parallel.h>
+
+#include <algorithm>
+#include <vector>
+
+namespace defom::models {
+
+namespace {
+
+// The transforms are memory-bound passes vectorised along a row of tiles; built for AVX2 + FMA
+// where the CPU has them (GCC's function multi-versioning), else for the baseline.
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
+#define DEFOM_WINOGRAD_CLONES __attribute__((target_clones("arch=haswell", "default")))
+#else
+#define DEFOM_WINOGRAD_CLONES
+#endif
+
+constexpr int64_t kTile = 4;   // output tile (m)
+constexpr int64_t kIn = 6;     // input tile (m + r - 1)
+constexpr int64_t kFreq = 36;  // transformed tile entries
+
+// B^T applied to the 6-vector (d0..d5), each entry a row of `n` tiles: out[k] = sum_j BT[k][j] d_j
+// with B^T = [4 0 -5 0 1 0; 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0;
+// 0 4 0 -5 0 1] (Lavin and Gray's F(4x4, 3x3)).
+// Inputs and outputs never overlap (restrict: the compiler vectorises without overlap checks).
+inline void apply_bt(const float* const d[6], float* const out[6], int64_t n) {
+  const float* __restrict i0 = d[0];
+  const float* __restrict i1 = d[1];
+  const float* __restrict i2 = d[2];
+  const float* __restrict i3 = d[3];
+  const float* __restrict i4 = d[4];
+  const float* __restrict i5 = d[5];
+  float* __restrict o0 = out[0];
+  float* __restrict o1 = out[1];
+  float* __restrict o2 = out[2];
+  float* __restrict o3 = out[3];
+  float* __restrict o4 = out[4];
+  float* __restrict o5 = out[5];
+  for (int64_t t = 0; t < n; ++t) {
+    const float d0 = i0[t], d1 = i1[t], d2 = i2[t], d3 = i3[t], d4 = i4[t], d5 = i5[t];
+    o0[t] = 4.f * d0 - 5.f * d2 + d4;
+    o1[t] = -4.f * (d1 + d2) + d3 + d4;
+    o2[t] = 4.f * (d1 - d2) - d3 + d4;
+    o3[t] = 2.f * (d3 - d1) - d2 + d4;
+    o4[t] = 2.f * (d1 - d3) - d2 + d4;
+    o5[t] = 4.f * d1 - 5.f * d3 + d5;
+  }
+}
+
+// A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]: 6 rows in, 4 out.
+inline void apply_at(const float* const m[6], float* const out[4], int64_t n) {
+  const float* __restrict i0 = m[0];
+  const float* __restrict i1 = m[1];
+  const float* __restrict i2 = m[2];
+  const float* __restrict i3 = m[3];
+  const float* __restrict i4 = m[4];
+  const float* __restrict i5 = m[5];
+  float* __restrict o0 = out[0];
+  float* __restrict o1 = out[1];
+  float* __restrict o2 = out[2];
+  float* __restrict o3 = out[3];
+  for (int64_t t = 0; t < n; ++t) {
+    const float m0 = i0[t], m1 = i1[t], m2 = i2[t], m3 = i3[t], m4 = i4[t], m5 = i5[t];
+    const float a = m1 + m2, b = m1 - m2, c = m3 + m4, e = m3 - m4;
+    o0[t] = m0 + a + c;
+    o1[t] = b + 2.f * e;
+    o2[t] = a + 4.f * c;
+    o3[t] = b + 8.f * e + m5;
+  }
+}
+
+// A (6x4), the adjoint of A^T: 4 rows in, 6 out.
+inline void apply_a(const float* const g[4], float* const out[6], int64_t n) {
+  const float* __restrict i0 = g[0];
+  const float* __restrict i1 = g[1];
+  const float* __restrict i2 = g[2];
+  const float* __restrict i3 = g[3];
+  float* __restrict o0 = out[0];
+  float* __restrict o1 = out[1];
+  float* __restrict o2 = out[2];
+  float* __restrict o3 = out[3];
+  float* __restrict o4 = out[4];
+  float* __restrict o5 = out[5];
+  for (int64_t t = 0; t < n; ++t) {
+    const float g0 = i0[t], g1 = i1[t], g2 = i2[t], g3 = i3[t];
+    const float s = g0 + g2, d = g1 + g3, s4 = g0 + 4.f * g2, d8 = 2.f * g1 + 8.f * g3;
+    o0[t] = g0;
+    o1[t] = s + d;
+    o2[t] = s - d;
+    o3[t] = s4 + d8;
+    o4[t] = s4 - d8;
+    o5[t] = g3;
+  }
+}
+
+// The tiles: 4x4 output tiles, th x tw per image; "tile rows" r = n th + ty run over the batch.
+// A chunk is a range of tile rows [r0, r1): its tiles are the columns of the batched product.
+struct Geometry {
+  int64_t N, H, W, th, tw;
+  int64_t rows() const { return N * th; }
+};
+
+struct Chunk {
+  int64_t r0, r1;
+  int64_t tiles(const Geometry& g) const { return (r1 - r0) * g.tw; }
+};
+
+// About this many tiles per chunk: the product's columns (~512 keeps sgemm at its rate) and the
+// workspace's size (36 x channels x tiles floats), whatever the image size.
+constexpr int64_t kChunkTiles = 512;
+
+// Tile row `ty` of one plane, deinterleaved: row r (image row 4 ty + r - offset) split into
+// phases ph[r][q][t] = row[4 t + q - offset] for t < tiles, zero outside the image.
+inline void load_phases(const float* plane, const Geometry& g, int64_t ty, int64_t rows,
+                        int64_t offset, int64_t tiles, float* buf) {
+  for (int64_t r = 0; r < rows; ++r) {
+    const int64_t y = kTile * ty + r - offset;
+    float* ph = buf + r * kTile * tiles;
+    if (y < 0 || y >= g.H) {
+      std::fill(ph, ph + kTile * tiles, 0.f);
+      continue;
+    }
+    const float* row = plane + y * g.W;
+    for (int64_t q = 0; q < kTile; ++q) {
+      float* p = ph + q * tiles;
+      for (int64_t t = 0; t < tiles; ++t) {
+        const int64_t x = kTile * t + q - offset;
+        p[t] = (x >= 0 && x < g.W) ? row[x] : 0.f;
+      }
+    }
+  }
+}
+
+// One (channel, tile row) of the input transform: V[f][c][j] = (B^T d B)[f] for the 6x6 input
+// tile d of the row's tiles (rows and columns 4 t - 1 .. 4 t + 4, zero padding), j the tile's
+// column in the chunk. fs: the stride between frequency planes, cs: between channel rows.
+DEFOM_WINOGRAD_CLONES
+void input_transform_row(const float* plane, const Geometry& g, int64_t ty, float* V, int64_t fs,
+                         float* phases, float* rowt) {
+  const int64_t tw = g.tw;
+  load_phases(plane, g, ty, kIn, 1, tw + 1, phases);
+  // Along each row: d_j[t] = row[4 t + j - 1] = phase j % 4 at tile t + j / 4.
+  for (int64_t r = 0; r < kIn; ++r) {
+    const float* ph = phases + r * kTile * (tw + 1);
+    const float* d[6] = {ph,     ph + (tw + 1),    ph + 2 * (tw + 1), ph + 3 * (tw + 1),
+                         ph + 1, ph + (tw + 1) + 1};
+    float* out[6];
+    for (int k = 0; k < 6; ++k) out[k] = rowt + (r * kIn + k) * tw;
+    apply_bt(d, out, tw);
+  }
+  // Along the columns, into the frequency planes.
+  for (int64_t k2 = 0; k2 < kIn; ++k2) {
+    const float* d[6];
+    float* out[6];
+    for (int r = 0; r < 6; ++r) d[r] = rowt + (r * kIn + k2) * tw;
+    for (int k1 = 0; k1 < 6; ++k1) out[k1] = V + (k1 * kIn + k2) * fs;
+    apply_bt(d, out, tw);
+  }
+}
+
+// One (output channel, tile row) of the output transform: y = A^T M A (+ bias) for the row's
+// tiles, cropped to H x W.
+DEFOM_WINOGRAD_CLONES
+void output_transform_row(const float* M, int64_t fs, const Geometry& g, int64_t ty, float bias,
+                          float* plane, float* s, float* o) {
+  const int64_t tw = g.tw;
+  for (int64_t k1 = 0; k1 < kIn; ++k1) {  // along the columns of each frequency row
+    const float* m[6];
+    float* out[4];
+    for (int k2 = 0; k2 < 6; ++k2) m[k2] = M + (k1 * kIn + k2) * fs;
+    for (int i2 = 0; i2 < 4; ++i2) out[i2] = s + (k1 * kTile + i2) * tw;
+    apply_at(m, out, tw);
+  }
+  for (int64_t i2 = 0; i2 < kTile; ++i2) {  // along the rows
+    const float* m[6];
+    float* out[4];
+    for (int k1 = 0; k1 < 6; ++k1) m[k1] = s + (k1 * kTile + i2) * tw;
+    for (int i1 = 0; i1 < 4; ++i1) out[i1] = o + (i1 * kTile + i2) * tw;
+    apply_at(m, out, tw);
+  }
+  const int64_t full = g.W / kTile;
+  for (int64_t i1 = 0; i1 < kTile; ++i1) {
+    const int64_t yy = kTile * ty + i1;
+    if (yy >= g.H) break;
+    float* row = plane + yy * g.W;
+    const float* o0 = o + (i1 * kTile) * tw;
+    for (int64_t t = 0; t < full; ++t) {
+      for (int64_t i2 = 0; i2 < kTile; ++i2) row[kTile * t + i2] = o0[i2 * tw + t] + bias;
+    }
+    for (int64_t xx = full * kTile; xx < g.W; ++xx) {
+      row[xx] = o0[(xx % kTile) * tw + xx / kTile] + bias;
+    }
+  }
+}
+
+// One (output channel, tile row) of the output transform's adjoint: dM[f][co][j] = (A g A^T)[f]
+// for the 4x4 tile g of gy (zero outside the image).
+DEFOM_WINOGRAD_CLONES
+void output_adjoint_row(const float* plane, const Geometry& g, int64_t ty, float* dM, int64_t fs,
+                        float* phases, float* rowt) {
+  const int64_t tw = g.tw;
+  load_phases(plane, g, ty, kTile, 0, tw, phases);
+  for (int64_t r = 0; r < kTile; ++r) {
+    const float* ph = phases + r * kTile * tw;
+    const float* d[4] = {ph, ph + tw, ph + 2 * tw, ph + 3 * tw};
+    float* out[6];
+    for (int k = 0; k < 6; ++k) out[k] = rowt + (r * kIn + k) * tw;
+    apply_a(d, out, tw);
+  }
+  for (int64_t k2 = 0; k2 < kIn; ++k2) {
+    const float* d[4];
+    float* out[6];
+    for (int r = 0; r < 4; ++r) d[r] = rowt + (r * kIn + k2) * tw;
+    for (int k1 = 0; k1 < 6; ++k1) out[k1] = dM + (k1 * kIn + k2) * fs;
+    apply_a(d, out, tw);
+  }
+}
+
+// Runs fn(channel, tile row, thread scratch) over channels x the chunk's tile rows in parallel.
+template <typename Fn>
+void for_rows(int64_t channels, const Chunk& ch, int64_t scratch, const Fn& fn) {
+  const int64_t rows = ch.r1 - ch.r0;
+  at::parallel_for(0, channels * rows, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> buf(scratch);
+    for (int64_t i = begin; i < end; ++i) fn(i / rows, ch.r0 + i % rows, buf.data());
+  });
+}
+
+// V (36, C, tiles) of chunk `ch` of x: the product's right factors.
+void transform_input(const torch::Tensor& x, const Geometry& g, const Chunk& ch,
+                     const torch::Tensor& V) {
+  const int64_t C = x.size(1), tw = g.tw, fs = V.stride(0), cs = V.stride(1);
+  const float* X = x.data_ptr<float>();
+  float* v = V.data_ptr<float>();
+  const int64_t phase_len = kIn * kTile * (tw + 1);
+  for_rows(C, ch, phase_len + kIn * kIn * tw, [&](int64_t c, int64_t r, float* buf) {
+    const float* plane = X + ((r / g.th) * C + c) * g.H * g.W;
+    input_transform_row(plane, g, r % g.th, v + c * cs + (r - ch.r0) * tw, fs, buf,
+                        buf + phase_len);
+  });
+}
+
+// dM (36, Co, tiles) of chunk `ch` of gy.
+void adjoint_output(const torch::Tensor& gy, const Geometry& g, const Chunk& ch,
+                    const torch::Tensor& dM) {
+  const int64_t Co = gy.size(1), tw = g.tw, fs = dM.stride(0), cs = dM.stride(1);
+  const float* G = gy.data_ptr<float>();
+  float* m = dM.data_ptr<float>();
+  const int64_t phase_len = kTile * kTile * tw;
+  for_rows(Co, ch, phase_len + kTile * kIn * tw, [&](int64_t co, int64_t r, float* buf) {
+    const float* plane = G + ((r / g.th) * Co + co) * g.H * g.W;
+    output_adjoint_row(plane, g, r % g.th, m + co * cs + (r - ch.r0) * tw, fs, buf,
+                       buf + phase_len);
+  });
+}
+
+// Chunk `ch` of y from M (36, Co, tiles).
+void transform_output(const torch::Tensor& M, const Geometry& g, const Chunk& ch, const float* bias,
+                      const torch::Tensor& y) {
+  const int64_t Co = y.size(1), tw = g.tw, fs = M.stride(0), cs = M.stride(1);
+  const float* m = M.data_ptr<float>();
+  float* Y = y.data_ptr<float>();
+  for_rows(Co, ch, (kIn + kTile) * kTile * tw, [&](int64_t co, int64_t r, float* buf) {
+    float* plane = Y + ((r / g.th) * Co + co) * g.H * g.W;
+    output_transform_row(m + co * cs + (r - ch.r0) * tw, fs, g, r % g.th, bias ? bias[co] : 0.f,
+                         plane, buf, buf + kIn * kTile * tw);
+  });
+}
+
+// G (6x3) for F(4x4, 3x3), and the 36x9 matrix G (x) G acting on a row-major 3x3 filter.
+torch::Tensor filter_transform_matrix() {
+  static const torch::Tensor kg = [] {
+    const auto G =
+        torch::tensor({1.0 / 4, 0.0, 0.0, -1.0 / 6, -1.0 / 6, -1.0 / 6, -1.0 / 6, 1.0 / 6, -1.0 / 6,
+                       1.0 / 24, 1.0 / 12, 1.0 / 6, 1.0 / 24, -1.0 / 12, 1.0 / 6, 0.0, 0.0, 1.0},
+                      torch::kFloat64)
+            .view({6, 3});
+    return torch::kron(G, G).to(torch::kFloat32);
+  }();
+  return kg;
+}
+
+// U[f] = (G w G^T)[f] as (36, Co, C): the left factors of the batched product.
+torch::Tensor filter_transform(const torch::Tensor& w) {
+  const int64_t Co = w.size(0), C = w.size(1);
+  return torch::mm(filter_transform_matrix(), w.reshape({Co * C, 9}).t()).view({kFreq, Co, C});
+}
+
+Geometry geometry_of(const torch::Tensor& x) {
+  Geometry g{x.size(0), x.size(2), x.size(3), 0, 0};
+  g.th = (g.H + kTile - 1) / kTile;
+  g.tw = (g.W + kTile - 1) / kTile;
+  return g;
+}
+
+// The chunks' workspace, kept per thread and grown as needed: the transformed tiles are 2.25x
+// the activations, and fresh memory costs a page fault per 4 KB (on this VM as much as the
+// transform itself). Two sets: a set is (36, rows, tiles) frequency planes whose strides are not
+// a multiple of 4 KB (the transforms touch all 36 planes at once; 4 KB-aliased streams share
+// cache sets).
+constexpr int64_t kPlanePad = 80;  // floats
+
+torch::Tensor workspace(int slot, int64_t rows, int64_t tiles, const torch::TensorOptions& opt) {
+  thread_local torch::Tensor ws[2];
+  const int64_t plane = rows * tiles + kPlanePad;
+  if (!ws[slot].defined() || ws[slot].numel() < kFreq * plane) {
+    ws[slot] = torch::Tensor();  // free the old one first
+    // A normal tensor even under InferenceMode: an inference tensor could not be written later
+    // outside it (training after a validation pass).
+    c10::InferenceMode normal(false);
+    ws[slot] = torch::empty({kFreq * plane}, opt);
+  }
+  return ws[slot].as_strided({kFreq, rows, tiles}, {plane, tiles, 1});
+}
+
+template <typename Fn>
+void for_chunks(const Geometry& g, const Fn& fn) {
+  const int64_t step = std::max<int64_t>(1, kChunkTiles / g.tw);
+  for (int64_t r0 = 0; r0 < g.rows(); r0 += step) fn(Chunk{r0, std::min(g.rows(), r0 + step)});
+}
+
+// y = winograd(x; U) + b with U the transformed filters (36, Co, C).
+torch::Tensor winograd_forward(const torch::Tensor& x, const torch::Tensor& U,
+                               const torch::Tensor& b) {
+  const auto g = geometry_of(x);
+  const int64_t C = x.size(1), Co = U.size(1);
+  auto y = torch::empty({g.N, Co, g.H, g.W}, x.options());
+  const float* bias = b.defined() ? b.data_ptr<float>() : nullptr;
+  for_chunks(g, [&](const Chunk& ch) {
+    const auto V = workspace(0, C, ch.tiles(g), x.options());
+    auto M = workspace(1, Co, ch.tiles(g), x.options());
+    transform_input(x, g, ch, V);
+    torch::bmm_out(M, U, V);
+    transform_output(M, g, ch, bias, y);
+  });
+  return y;
+}
+
+// dU (36, Co, C) = sum over the tiles of dM V^T: the weight gradient in the transformed domain.
+torch::Tensor winograd_filter_grad(const torch::Tensor& x, const torch::Tensor& gy) {
+  const auto g = geometry_of(x);
+  const int64_t C = x.size(1), Co = gy.size(1);
+  auto dU = torch::zeros({kFreq, Co, C}, x.options());
+  for_chunks(g, [&](const Chunk& ch) {
+    const auto V = workspace(0, C, ch.tiles(g), x.options());
+    const auto dM = workspace(1, Co, ch.tiles(g), x.options());
+    transform_input(x, g, ch, V);
+    adjoint_output(gy, g, ch, dM);
+    dU.baddbmm_(dM, V.transpose(1, 2));
+  });
+  return dU;
+}
+
+struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
+                               const torch::Tensor& w, const torch::Tensor& b) {
+    // x, not its transform, is kept: the transform is 2.25x its size and cheap to redo.
+    ctx->save_for_backward({x, w});
+    return winograd_forward(x, filter_transform(w), b.contiguous());
+  }
+
+  static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
+                                               torch::autograd::tensor_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const auto& x = saved[0];
+    const auto& w = saved[1];
+    const auto gy = grads[0].contiguous();
+    torch::Tensor gx, gw, gb;
+    if (ctx->needs_input_grad(0)) {
+      // The transposed convolution of a stride-1, padding-1 3x3 filter is the same correlation
+      // with the filter rotated by 180 degrees and its channels swapped.
+      const auto wt = w.flip({2, 3}).transpose(0, 1).contiguous();
+      gx = winograd_forward(gy, filter_transform(wt), torch::Tensor());
+    }
+    if (ctx->needs_input_grad(1)) {
+      const int64_t Co = w.size(0), C = w.size(1);
+      const auto dU = winograd_filter_grad(x, gy);
+      gw = torch::mm(dU.view({kFreq, Co * C}).t(), filter_transform_matrix()).view({Co, C, 3, 3});
+    }
+    if (ctx->needs_input_grad(2)) gb = gy.sum({0, 2, 3});
+    return {gx, gw, gb};
+  }
+};
+
+thread_local bool t_winograd = false;
+thread_local bool t_everywhere = false;
+
+}  // namespace
+
+bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w) {
+  return x.device().is_cpu() && w.device().is_cpu() && x.scalar_type() == torch::kFloat32 &&
+         w.scalar_type() == torch::kFloat32 && x.dim() == 4 && w.dim() == 4 && x.is_contiguous() &&
+         w.size(2) == 3 && w.size(3) == 3 && w.size(1) == x.size(1) && x.numel() > 0 &&
+         w.size(0) > 0;
+}
+
+bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w) {
+  const auto g = geometry_of(x);
+  return x.size(1) >= kWinogradMinChannels && w.size(0) >= kWinogradMinChannels &&
+         g.rows() * g.tw >= kWinogradMinTiles;
+}
+
+torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
+                               const torch::Tensor& b) {
+  TORCH_CHECK(winograd_supports(x, w), "conv3x3_winograd: unsupported input ", x.sizes(),
+              " / weight ", w.sizes());
+  // An autograd function's inputs must be defined: no bias is a zero one (no gradient asked).
+  return WinogradConv3x3::apply(x, w.contiguous(),
+                                b.defined() ? b : torch::zeros({w.size(0)}, w.options()));
+}
+
+bool winograd_enabled() { return t_winograd; }
+WinogradScope::WinogradScope(bool on) : previous_(t_winograd) { t_winograd = on; }
+WinogradScope::~WinogradScope() { t_winograd = previous_; }
+WinogradEverywhereScope::WinogradEverywhereScope() : previous_(t_everywhere) {
+  t_everywhere = true;
+}
+WinogradEverywhereScope::~WinogradEverywhereScope() { t_everywhere = previous_; }
+
+torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b) {
+  if (winograd_enabled() && x.scalar_type() == torch::kFloat32 && x.dim() == 4 &&
+      (t_everywhere || winograd_is_faster(x, w))) {
+    // Under a WinogradScope the model runs NCHW, and a channels-last input is the correlation
+    // lookups' layout (the motion encoder follows it): reordering it costs a memory pass, far
+    // less than the products saved.
+    const auto xn = x.contiguous();
+    if (winograd_supports(xn, w)) return conv3x3_winograd(xn, w, b);
+  }
+  return torch::conv2d(x, w, b, 1, 1);
+}
+
+}  // namespace defom::models

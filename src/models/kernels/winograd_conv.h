@@ -1,0 +1,67 @@
+// 3x3 convolutions (stride 1, padding 1) by Winograd's minimal filtering F(4x4, 3x3) (Lavin and
+// Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016): each 4x4 output tile is
+// A^T [(G g G^T) . (B^T d B)] A, 36 products per input/output channel pair instead of 144, the
+// 36 "frequencies" of all tiles multiplied as one batched matrix product. Forward and backward
+// (the input gradient is the same algorithm on the flipped weights; the weight gradient is a
+// batched product in the transformed domain) as one autograd function.
+//
+// Opt-in (`model.winograd`, WinogradScope): its rounding differs from the direct
+// convolution's (~3e-6 relative in fp32 against ~1e-6), which the golden parity tests measure.
+#pragma once
+
+#include <torch/torch.h>
+
+namespace defom::models {
+
+// Whether conv3x3_winograd takes this input and weight: float32 CPU tensors, x NCHW-contiguous
+// (N, C, H, W), w (Co, C, 3, 3).
+bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w);
+
+// Whether it is faster than oneDNN's direct convolution here: at least kWinogradMinChannels
+// input and output channels and kWinogradMinTiles 4x4 output tiles in the batch. Measured
+// forward + backward on a 2-core AVX2 host (batch 2 unless said): 384->256 at 32x64 1.9x, at
+// 136x240 (batch 1) 2.3x, 128->127 at 64x128 1.4x; 384->256 at 16x32 (64 tiles) 1.0x, at 8x16
+// 0.5x; 64->64 at 64x128 0.7x.
+bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w);
+constexpr int64_t kWinogradMinChannels = 96;
+constexpr int64_t kWinogradMinTiles = 128;
+
+// conv2d(x, w, b, stride 1, padding 1) by F(4x4, 3x3), differentiable in x, w and b (b may be
+// undefined). Requires winograd_supports(x, w).
+torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
+                               const torch::Tensor& b);
+
+// Whether conv3x3 below takes the Winograd path (where it applies) on this thread: off unless a
+// WinogradScope says otherwise. DEFOMStereo's forward opens one with model.winograd in an NCHW
+// model (a channels-last model keeps oneDNN's channels-last convolutions); the choice is made in
+// the forward, and the backward follows it.
+bool winograd_enabled();
+class WinogradScope {
+ public:
+  explicit WinogradScope(bool on);
+  ~WinogradScope();
+  WinogradScope(const WinogradScope&) = delete;
+  WinogradScope& operator=(const WinogradScope&) = delete;
+
+ private:
+  bool previous_;
+};
+
+// For tests: while one exists on this thread, conv3x3 takes Winograd wherever it is enabled and
+// supported, faster or not (the golden files' images are too small to be faster).
+class WinogradEverywhereScope {
+ public:
+  WinogradEverywhereScope();
+  ~WinogradEverywhereScope();
+  WinogradEverywhereScope(const WinogradEverywhereScope&) = delete;
+  WinogradEverywhereScope& operator=(const WinogradEverywhereScope&) = delete;
+
+ private:
+  bool previous_;
+};
+
+// A 3x3, stride 1, padding 1 convolution: Winograd when enabled, supported and faster (a
+// channels-last input is made NCHW for it), else torch::conv2d.
+torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b);
+
+}  // namespace defom::models
