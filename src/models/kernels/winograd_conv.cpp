@@ -21,78 +21,56 @@ constexpr int64_t kTile = 4;   // output tile (m)
 constexpr int64_t kIn = 6;     // input tile (m + r - 1)
 constexpr int64_t kFreq = 36;  // transformed tile entries
 
-// B^T applied to the 6-vector (d0..d5), each entry a row of `n` tiles: out[k] = sum_j BT[k][j] d_j
-// with B^T = [4 0 -5 0 1 0; 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0;
-// 0 4 0 -5 0 1] (Lavin and Gray's F(4x4, 3x3)).
-// Inputs and outputs never overlap (restrict: the compiler vectorises without overlap checks).
-inline void apply_bt(const float* const d[6], float* const out[6], int64_t n) {
-  const float* __restrict i0 = d[0];
-  const float* __restrict i1 = d[1];
-  const float* __restrict i2 = d[2];
-  const float* __restrict i3 = d[3];
-  const float* __restrict i4 = d[4];
-  const float* __restrict i5 = d[5];
-  float* __restrict o0 = out[0];
-  float* __restrict o1 = out[1];
-  float* __restrict o2 = out[2];
-  float* __restrict o3 = out[3];
-  float* __restrict o4 = out[4];
-  float* __restrict o5 = out[5];
+// out[k][t] = f(in[0][t], ..., in[NI-1][t])[k] for t < n: one transform step along a row of n
+// tiles. Inputs and outputs never overlap (ivdep: vectorised without overlap checks).
+template <int NI, int NO, typename F>
+inline void map_rows(const float* const (&in)[NI], float* const (&out)[NO], int64_t n, F f) {
+#pragma GCC ivdep
   for (int64_t t = 0; t < n; ++t) {
-    const float d0 = i0[t], d1 = i1[t], d2 = i2[t], d3 = i3[t], d4 = i4[t], d5 = i5[t];
-    o0[t] = 4.f * d0 - 5.f * d2 + d4;
-    o1[t] = -4.f * (d1 + d2) + d3 + d4;
-    o2[t] = 4.f * (d1 - d2) - d3 + d4;
-    o3[t] = 2.f * (d3 - d1) - d2 + d4;
-    o4[t] = 2.f * (d1 - d3) - d2 + d4;
-    o5[t] = 4.f * d1 - 5.f * d3 + d5;
+    float v[NI], r[NO];
+    for (int i = 0; i < NI; ++i) v[i] = in[i][t];
+    f(v, r);
+    for (int k = 0; k < NO; ++k) out[k][t] = r[k];
   }
+}
+
+// B^T applied to 6-vectors: out[k] = sum_j BT[k][j] d_j with B^T = [4 0 -5 0 1 0;
+// 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0; 0 4 0 -5 0 1] (Lavin and Gray's
+// F(4x4, 3x3)).
+inline void apply_bt(const float* const (&d)[6], float* const (&out)[6], int64_t n) {
+  map_rows(d, out, n, [](const float* v, float* o) {
+    o[0] = 4.f * v[0] - 5.f * v[2] + v[4];
+    o[1] = -4.f * (v[1] + v[2]) + v[3] + v[4];
+    o[2] = 4.f * (v[1] - v[2]) - v[3] + v[4];
+    o[3] = 2.f * (v[3] - v[1]) - v[2] + v[4];
+    o[4] = 2.f * (v[1] - v[3]) - v[2] + v[4];
+    o[5] = 4.f * v[1] - 5.f * v[3] + v[5];
+  });
 }
 
 // A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]: 6 rows in, 4 out.
-inline void apply_at(const float* const m[6], float* const out[4], int64_t n) {
-  const float* __restrict i0 = m[0];
-  const float* __restrict i1 = m[1];
-  const float* __restrict i2 = m[2];
-  const float* __restrict i3 = m[3];
-  const float* __restrict i4 = m[4];
-  const float* __restrict i5 = m[5];
-  float* __restrict o0 = out[0];
-  float* __restrict o1 = out[1];
-  float* __restrict o2 = out[2];
-  float* __restrict o3 = out[3];
-  for (int64_t t = 0; t < n; ++t) {
-    const float m0 = i0[t], m1 = i1[t], m2 = i2[t], m3 = i3[t], m4 = i4[t], m5 = i5[t];
-    const float a = m1 + m2, b = m1 - m2, c = m3 + m4, e = m3 - m4;
-    o0[t] = m0 + a + c;
-    o1[t] = b + 2.f * e;
-    o2[t] = a + 4.f * c;
-    o3[t] = b + 8.f * e + m5;
-  }
+inline void apply_at(const float* const (&m)[6], float* const (&out)[4], int64_t n) {
+  map_rows(m, out, n, [](const float* v, float* o) {
+    const float a = v[1] + v[2], b = v[1] - v[2], c = v[3] + v[4], e = v[3] - v[4];
+    o[0] = v[0] + a + c;
+    o[1] = b + 2.f * e;
+    o[2] = a + 4.f * c;
+    o[3] = b + 8.f * e + v[5];
+  });
 }
 
 // A (6x4), the adjoint of A^T: 4 rows in, 6 out.
-inline void apply_a(const float* const g[4], float* const out[6], int64_t n) {
-  const float* __restrict i0 = g[0];
-  const float* __restrict i1 = g[1];
-  const float* __restrict i2 = g[2];
-  const float* __restrict i3 = g[3];
-  float* __restrict o0 = out[0];
-  float* __restrict o1 = out[1];
-  float* __restrict o2 = out[2];
-  float* __restrict o3 = out[3];
-  float* __restrict o4 = out[4];
-  float* __restrict o5 = out[5];
-  for (int64_t t = 0; t < n; ++t) {
-    const float g0 = i0[t], g1 = i1[t], g2 = i2[t], g3 = i3[t];
-    const float s = g0 + g2, d = g1 + g3, s4 = g0 + 4.f * g2, d8 = 2.f * g1 + 8.f * g3;
-    o0[t] = g0;
-    o1[t] = s + d;
-    o2[t] = s - d;
-    o3[t] = s4 + d8;
-    o4[t] = s4 - d8;
-    o5[t] = g3;
-  }
+inline void apply_a(const float* const (&g)[4], float* const (&out)[6], int64_t n) {
+  map_rows(g, out, n, [](const float* v, float* o) {
+    const float s = v[0] + v[2], d = v[1] + v[3], s4 = v[0] + 4.f * v[2],
+                d8 = 2.f * v[1] + 8.f * v[3];
+    o[0] = v[0];
+    o[1] = s + d;
+    o[2] = s - d;
+    o[3] = s4 + d8;
+    o[4] = s4 - d8;
+    o[5] = v[3];
+  });
 }
 
 // The tiles: 4x4 output tiles, th x tw per image; "tile rows" r = n th + ty run over the batch.
