@@ -154,11 +154,11 @@ TEST_P(ModelGolden, TrainItersWithIntermediates) {
   }
 }
 
-enum class Variant { Contiguous, ChannelsLast, Winograd };
 // The same with the update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) (model.winograd).
 INSTANTIATE_TEST_SUITE_P(Convolutions, ModelGolden, ::testing::Values(false, true),
                          [](const auto& info) { return info.param ? "Winograd" : "Direct"; });
 
+enum class Variant { Contiguous, ChannelsLast, Winograd };
 class TestModeGolden : public ::testing::TestWithParam<Variant> {};
 
 // Parity holds in both memory formats (channels-last is what inference uses) and with the

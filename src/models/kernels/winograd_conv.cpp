@@ -111,31 +111,38 @@ inline void load_phases(const float* plane, const Geometry& g, int64_t ty, int64
   }
 }
 
+// The separable transform of one row of tiles into the 36 frequency planes (planes[f * fs + j]
+// for tile j): `apply` along each of the NI deinterleaved input rows, then along the columns.
+// Tap i of a tile is phase i % 4 at tile t + i / 4 (len: a phase's length).
+template <int NI, void (*Apply)(const float* const (&)[NI], float* const (&)[6], int64_t)>
+inline void tile_row_to_planes(const float* phases, int64_t len, int64_t tw, float* rowt,
+                               float* planes, int64_t fs) {
+  for (int64_t r = 0; r < NI; ++r) {  // along each row
+    const float* ph = phases + r * kTile * len;
+    const float* d[NI];
+    for (int i = 0; i < NI; ++i) d[i] = ph + (i % kTile) * len + i / kTile;
+    float* out[6];
+    for (int k = 0; k < 6; ++k) out[k] = rowt + (r * kIn + k) * tw;
+    Apply(d, out, tw);
+  }
+  for (int64_t k2 = 0; k2 < kIn; ++k2) {  // along the columns
+    const float* d[NI];
+    float* out[6];
+    for (int r = 0; r < NI; ++r) d[r] = rowt + (r * kIn + k2) * tw;
+    for (int k1 = 0; k1 < 6; ++k1) out[k1] = planes + (k1 * kIn + k2) * fs;
+    Apply(d, out, tw);
+  }
+}
+
 // One (channel, tile row) of the input transform: V[f][c][j] = (B^T d B)[f] for the 6x6 input
 // tile d of the row's tiles (rows and columns 4 t - 1 .. 4 t + 4, zero padding), j the tile's
-// column in the chunk. fs: the stride between frequency planes, cs: between channel rows.
+// column in the chunk; fs: the stride between frequency planes.
 DEFOM_WINOGRAD_CLONES
 void input_transform_row(const float* plane, const Geometry& g, int64_t ty, float* V, int64_t fs,
                          float* phases, float* rowt) {
-  const int64_t tw = g.tw;
-  load_phases(plane, g, ty, kIn, 1, tw + 1, phases);
-  // Along each row: d_j[t] = row[4 t + j - 1] = phase j % 4 at tile t + j / 4.
-  for (int64_t r = 0; r < kIn; ++r) {
-    const float* ph = phases + r * kTile * (tw + 1);
-    const float* d[6] = {ph,     ph + (tw + 1),    ph + 2 * (tw + 1), ph + 3 * (tw + 1),
-                         ph + 1, ph + (tw + 1) + 1};
-    float* out[6];
-    for (int k = 0; k < 6; ++k) out[k] = rowt + (r * kIn + k) * tw;
-    apply_bt(d, out, tw);
-  }
-  // Along the columns, into the frequency planes.
-  for (int64_t k2 = 0; k2 < kIn; ++k2) {
-    const float* d[6];
-    float* out[6];
-    for (int r = 0; r < 6; ++r) d[r] = rowt + (r * kIn + k2) * tw;
-    for (int k1 = 0; k1 < 6; ++k1) out[k1] = V + (k1 * kIn + k2) * fs;
-    apply_bt(d, out, tw);
-  }
+  // 6-wide tiles at a stride of 4 overlap the next tile: one phase entry more.
+  load_phases(plane, g, ty, kIn, 1, g.tw + 1, phases);
+  tile_row_to_planes<kIn, apply_bt>(phases, g.tw + 1, g.tw, rowt, V, fs);
 }
 
 // One (output channel, tile row) of the output transform: y = A^T M A (+ bias) for the row's
@@ -178,22 +185,8 @@ void output_transform_row(const float* M, int64_t fs, const Geometry& g, int64_t
 DEFOM_WINOGRAD_CLONES
 void output_adjoint_row(const float* plane, const Geometry& g, int64_t ty, float* dM, int64_t fs,
                         float* phases, float* rowt) {
-  const int64_t tw = g.tw;
-  load_phases(plane, g, ty, kTile, 0, tw, phases);
-  for (int64_t r = 0; r < kTile; ++r) {
-    const float* ph = phases + r * kTile * tw;
-    const float* d[4] = {ph, ph + tw, ph + 2 * tw, ph + 3 * tw};
-    float* out[6];
-    for (int k = 0; k < 6; ++k) out[k] = rowt + (r * kIn + k) * tw;
-    apply_a(d, out, tw);
-  }
-  for (int64_t k2 = 0; k2 < kIn; ++k2) {
-    const float* d[4];
-    float* out[6];
-    for (int r = 0; r < 4; ++r) d[r] = rowt + (r * kIn + k2) * tw;
-    for (int k1 = 0; k1 < 6; ++k1) out[k1] = dM + (k1 * kIn + k2) * fs;
-    apply_a(d, out, tw);
-  }
+  load_phases(plane, g, ty, kTile, 0, g.tw, phases);
+  tile_row_to_planes<kTile, apply_a>(phases, g.tw, g.tw, rowt, dM, fs);
 }
 
 // Runs fn(channel, tile row, thread scratch) over channels x the chunk's tile rows in parallel.
