@@ -30,7 +30,8 @@ struct ModelConfig {
   double drop_path_rate = 0.2;    // cnet drop-path on the DAv2 context terms (training only)
   std::string dav2_checkpoint;    // Depth Anything V2 .pth loaded into defomencoder.depth_anything
   std::string precision = "fp32";  // fp32 | bf16
-  // The update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) (models/kernels/winograd_conv):
+  // The encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) where faster
+  // (models/kernels/winograd_conv):
   // fewer products, rounding ~3x the direct convolution's; fp32 only.
   bool winograd = false;
 

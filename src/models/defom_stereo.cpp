@@ -185,7 +185,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   const bool bf16 = cfg.precision == "bf16";
   std::optional<AutocastScope> autocast;
   if (bf16) autocast.emplace(true);
-  // model.winograd: the update blocks' 3x3 convolutions (models/update.cpp) by F(4x4, 3x3), in
+  // model.winograd: the encoders' and update blocks' 3x3 convolutions by F(4x4, 3x3), in
   // an NCHW model (it takes NCHW input; a channels-last model would reorder every one).
   const WinogradScope winograd(cfg.winograd && !bf16 && !channels_last);
 

@@ -4,6 +4,7 @@
 #include <stdexcept>
 
 #include "models/kernels/norm_act.h"
+#include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
 #include "models/sync_batchnorm.h"
 
@@ -62,7 +63,7 @@ ConvBlockImpl::ConvBlockImpl(int64_t in, int64_t out, const std::string& norm_fn
 }
 
 torch::Tensor ConvBlockImpl::forward(const torch::Tensor& x) {
-  return norm_act(norm1, conv(x), true);
+  return norm_act(norm1, conv_forward(*conv, x), true);
 }
 
 ResidualBlockImpl::ResidualBlockImpl(int64_t in, int64_t planes, const std::string& norm_fn,
@@ -82,8 +83,10 @@ ResidualBlockImpl::ResidualBlockImpl(int64_t in, int64_t planes, const std::stri
 }
 
 torch::Tensor ResidualBlockImpl::forward(const torch::Tensor& x) {
-  auto y = norm_act(norm1, conv1(x), true);
-  y = norm_act(norm2, conv2(y), true);
+  // The 3x3 stride-1 convolutions take Winograd under model.winograd (conv_forward): layer1's
+  // 64-channel ones at full resolution are the largest of a training step.
+  auto y = norm_act(norm1, conv_forward(*conv1, x), true);
+  y = norm_act(norm2, conv_forward(*conv2, y), true);
   // downsample = Sequential(conv 1x1, norm3): the same computation through norm_act.
   auto skip = downsample ? norm_act(norm3, downsample[0]->as<nn::Conv2d>()->forward(x), false) : x;
   if (!torch::GradMode::is_enabled()) return y.add_(skip).relu_();
@@ -172,10 +175,12 @@ std::vector<std::vector<torch::Tensor>> MultiBasicEncoderImpl::forward(
   auto apply_heads = [](nn::ModuleList& list, const torch::Tensor& f) {
     std::vector<torch::Tensor> out;
     for (size_t k = 0; k < list->size(); ++k) {
+      // A head is Sequential(ResidualBlock, Conv2d 3x3) or a Conv2d 3x3.
       if (auto* seq = list[k]->as<nn::Sequential>()) {
-        out.push_back(seq->forward(f));
+        auto y = seq->ptr<ResidualBlockImpl>(0)->forward(f);
+        out.push_back(conv_forward(*seq->ptr<nn::Conv2dImpl>(1), y));
       } else {
-        out.push_back(list[k]->as<nn::Conv2d>()->forward(f));
+        out.push_back(conv_forward(*list[k]->as<nn::Conv2d>(), f));
       }
     }
     return out;

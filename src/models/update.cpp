@@ -24,13 +24,9 @@ static nn::Conv2d make_conv(int64_t in, int64_t out, int64_t k) {
   return nn::Conv2d(nn::Conv2dOptions(in, out, k).padding(k / 2));
 }
 
-// The update blocks' convolutions: the 3x3 ones (stride 1, padding 1, from make_conv) through
-// conv3x3, which takes Winograd F(4x4, 3x3) under model.winograd; they are most of a training
-// step's time (the blocks run every iteration, at 1/4 resolution).
-static torch::Tensor update_conv(nn::Conv2d m, const torch::Tensor& x) {
-  if ((*m->options.kernel_size())[0] == 3) return conv3x3(x, m->weight, m->bias);
-  return m->forward(x);
-}
+// The update blocks' convolutions run every iteration at 1/4 resolution and down: most of a
+// training step's time. Their 3x3 ones go through conv_forward (and the fused z/r gates through
+// conv3x3), which take Winograd F(4x4, 3x3) under model.winograd.
 
 DispHeadImpl::DispHeadImpl(int64_t input_dim, int64_t hidden_dim) {
   conv1 = register_module("conv1", make_conv(input_dim, hidden_dim, 3));
@@ -38,7 +34,7 @@ DispHeadImpl::DispHeadImpl(int64_t input_dim, int64_t hidden_dim) {
 }
 
 torch::Tensor DispHeadImpl::forward(const torch::Tensor& x) {
-  return update_conv(conv2, update_conv(conv1, x).relu_());
+  return conv_forward(*conv2, conv_forward(*conv1, x).relu_());
 }
 
 ConvGRUImpl::ConvGRUImpl(int64_t hidden_dim, int64_t input_dim) {
@@ -101,7 +97,7 @@ torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<tor
     parts[0] = r * h;
     hx = cat_channels(parts, fmt);
   }
-  auto q = update_conv(convq, hx);
+  auto q = conv_forward(*convq, hx);
   q = inplace ? q.add_(c[1]).tanh_() : torch::tanh(q + c[1]);
   // (1 - z) * h + z * q as one pass, written in q's (working) layout: with z a channel slice
   // TensorIterator could otherwise pick NCHW and the next concatenation would reorder h.
@@ -121,13 +117,13 @@ BasicMotionEncoderImpl::BasicMotionEncoderImpl(int64_t cor_planes) {
 torch::Tensor BasicMotionEncoderImpl::forward(const torch::Tensor& disp,
                                               const torch::Tensor& corr) {
   const auto fmt = corr.suggest_memory_format();
-  auto cor = update_conv(convc2, convc1(corr).relu_()).relu_();
+  auto cor = conv_forward(*convc2, convc1(corr).relu_()).relu_();
   // A one-channel input leaves mkldnn free to answer in NCHW; follow the correlation's layout.
   auto dis = convd1(disp).relu_().contiguous(fmt);
-  dis = update_conv(convd2, dis).relu_();
+  dis = conv_forward(*convd2, dis).relu_();
   // In-place ReLUs on fresh convolution outputs: autograd-safe (the convolution's backward
   // does not need its output) and one allocation fewer each.
-  auto out = update_conv(conv, cat_channels({cor, dis}, fmt)).relu_();
+  auto out = conv_forward(*conv, cat_channels({cor, dis}, fmt)).relu_();
   // disp is fp32 while `out` may be bf16 (model.precision): the next convolution would cast it.
   return cat_channels({out, disp}, fmt);
 }
@@ -173,7 +169,7 @@ UpdateOutput MultiUpdateBlockImpl::forward(std::vector<torch::Tensor>& net,
   // The mask is scaled by 0.25 to balance gradients (reference).
   if (!want_mask) return {torch::Tensor(), disp_head(net[0])};
   // mask = [3x3 conv, ReLU, 1x1 conv] (the reference's nn.Sequential and its state-dict keys).
-  const auto hidden = update_conv(nn::Conv2d(mask->ptr<nn::Conv2dImpl>(0)), net[0]).relu_();
+  const auto hidden = conv_forward(*mask->ptr<nn::Conv2dImpl>(0), net[0]).relu_();
   return {0.25 * mask->ptr<nn::Conv2dImpl>(2)->forward(hidden), disp_head(net[0])};
 }
 

@@ -35,7 +35,7 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
       << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("
       << opts.scale_iters << " scale updates); BatchNorm " << opts.bn_mode << "; "
       << (opts.channels_last ? "channels-last" : "NCHW") << "; " << cfg.precision
-      << (cfg.winograd && !opts.channels_last ? " (Winograd update convolutions)" : "") << "; "
+      << (cfg.winograd && !opts.channels_last ? " (Winograd 3x3 convolutions)" : "") << "; "
       << torch::get_num_threads() << " threads\n";
   auto step = [&](train::StepTimes* t) {
     train::train_step(model, *opt, left, right, gt, valid, opts.iters, opts.scale_iters, 2e-4, 1.0,

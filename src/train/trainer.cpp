@@ -164,7 +164,7 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
       << std::setprecision(2) << model_->count_parameters(true) / 1e6 << "M trainable parameters ("
       << model_->count_parameters(false) / 1e6 << "M total); "
       << (model_->channels_last ? "channels-last" : "NCHW") << ", " << cfg_.model.precision
-      << (cfg_.model.winograd && !model_->channels_last ? " (Winograd update convolutions)" : "")
+      << (cfg_.model.winograd && !model_->channels_last ? " (Winograd 3x3 convolutions)" : "")
       << "\n";
 }
 

@@ -154,7 +154,8 @@ TEST_P(ModelGolden, TrainItersWithIntermediates) {
   }
 }
 
-// The same with the update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) (model.winograd).
+// The same with the encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3)
+// (model.winograd).
 INSTANTIATE_TEST_SUITE_P(Convolutions, ModelGolden, ::testing::Values(false, true),
                          [](const auto& info) { return info.param ? "Winograd" : "Direct"; });
 
@@ -162,7 +163,7 @@ enum class Variant { Contiguous, ChannelsLast, Winograd };
 class TestModeGolden : public ::testing::TestWithParam<Variant> {};
 
 // Parity holds in both memory formats (channels-last is what inference uses) and with the
-// update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) (model.winograd, NCHW).
+// encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) (model.winograd, NCHW).
 TEST_P(TestModeGolden, Batch2TestMode32Iterations) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("model_vits_b2_96x160_test.json");

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include "models/extractor.h"
 #include "models/kernels/winograd_conv.h"
 
 namespace defom::models {
@@ -91,6 +92,59 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
   EXPECT_FALSE(winograd_enabled());
   EXPECT_FALSE(torch::equal(yw, torch::conv2d(x, w, {}, 1, 1)));
   EXPECT_LT(rel(yw, torch::conv2d(x.to(torch::kFloat64), w.to(torch::kFloat64), {}, 1, 1)), 1e-5);
+}
+
+// conv_forward: a module's forward, Winograd only for plain 3x3 convolutions (stride 1, padding
+// 1, no dilation, one group) under a WinogradScope.
+TEST(WinogradConv, ConvForwardTakesOnlyPlain3x3Modules) {
+  namespace nn = torch::nn;
+  const auto x = torch::randn({2, 96, 32, 64});
+  auto plain = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1));
+  auto strided = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1).stride(2));
+  auto dilated = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(2).dilation(2));
+  auto unpadded = nn::Conv2d(nn::Conv2dOptions(96, 96, 3));
+  auto grouped = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1).groups(2));
+  auto reflect = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1).padding_mode(torch::kReflect));
+  auto wide = nn::Conv2d(nn::Conv2dOptions(96, 96, 5).padding(2));
+  torch::NoGradGuard ng;
+  EXPECT_TRUE(torch::equal(conv_forward(*plain, x), plain(x)));  // off: the module's forward
+  WinogradScope on(true);
+  const auto y = conv_forward(*plain, x);
+  EXPECT_FALSE(torch::equal(y, plain(x)));
+  EXPECT_TRUE(torch::equal(y, conv3x3_winograd(x, plain->weight, plain->bias)));
+  for (auto* m :
+       {strided.get(), dilated.get(), unpadded.get(), grouped.get(), reflect.get(), wide.get()}) {
+    EXPECT_TRUE(torch::equal(conv_forward(*m, x), m->forward(x)));
+  }
+}
+
+// The encoders run their plain 3x3 convolutions through conv_forward: under the scope their
+// outputs move by Winograd's rounding only.
+TEST(WinogradConv, EncodersTakeItUnderTheScope) {
+  torch::manual_seed(0);
+  BasicEncoder fnet(0, 256, "instance", 2);
+  MultiBasicEncoder cnet(0, std::vector<int>{128, 128, 128}, "batch", 2, 0.0);
+  fnet->eval();
+  cnet->eval();
+  torch::NoGradGuard ng;
+  const auto image = torch::randn({1, 3, 32, 64});
+  auto run = [&] {
+    std::vector<torch::Tensor> out{fnet->forward(image, {})};
+    for (auto& level : cnet->forward(image, {}, 3))
+      for (auto& t : level) out.push_back(t);
+    return out;
+  };
+  const auto direct = run();
+  WinogradScope on(true);
+  WinogradEverywhereScope everywhere;
+  const auto wino = run();
+  ASSERT_EQ(direct.size(), wino.size());
+  for (size_t i = 0; i < direct.size(); ++i) {
+    const double e = rel(wino[i], direct[i]);
+    std::cout << "encoder output " << i << ": relative difference " << e << "\n";
+    EXPECT_GT(e, 0.0) << i;  // Winograd was taken
+    EXPECT_LT(e, 2e-5) << i;
+  }
 }
 
 // The kernel keeps a workspace per thread: one made under InferenceMode (a validation pass) must

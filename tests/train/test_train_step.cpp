@@ -156,7 +156,8 @@ std::map<std::string, torch::Tensor> snapshot(models::DEFOMStereo& model) {
 
 class TrainStepConvolutions : public ::testing::TestWithParam<bool> {};
 
-// model.winograd (the update blocks' 3x3 convolutions by F(4x4, 3x3)) is held to the same bars.
+// model.winograd (the encoders' and update blocks' 3x3 convolutions by F(4x4, 3x3)) is held to
+// the same bars.
 TEST_P(TrainStepConvolutions, MatchesReferenceStep) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("train_step_vits.json");

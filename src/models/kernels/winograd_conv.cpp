@@ -402,4 +402,16 @@ torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torc
   return torch::conv2d(x, w, b, 1, 1);
 }
 
+torch::Tensor conv_forward(torch::nn::Conv2dImpl& m, const torch::Tensor& x) {
+  const auto& o = m.options;
+  const auto* pad = c10::get_if<torch::ExpandingArray<2>>(&o.padding());
+  const bool plain_3x3 = pad && (**pad)[0] == 1 && (**pad)[1] == 1 && (*o.kernel_size())[0] == 3 &&
+                         (*o.kernel_size())[1] == 3 && (*o.stride())[0] == 1 &&
+                         (*o.stride())[1] == 1 && (*o.dilation())[0] == 1 &&
+                         (*o.dilation())[1] == 1 && o.groups() == 1 &&
+                         c10::holds_alternative<torch::enumtype::kZeros>(o.padding_mode());
+  if (winograd_enabled() && plain_3x3) return conv3x3(x, m.weight, m.bias);
+  return m.forward(x);
+}
+
 }  // namespace defom::models

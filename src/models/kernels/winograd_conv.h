@@ -64,4 +64,9 @@ class WinogradEverywhereScope {
 // channels-last input is made NCHW for it), else torch::conv2d.
 torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b);
 
+// m(x), through conv3x3 when Winograd is enabled and m is a 3x3 convolution with stride 1,
+// padding 1 (zeros), dilation 1 and one group; otherwise m's own forward. The encoders' and the
+// update blocks' convolutions go through it.
+torch::Tensor conv_forward(torch::nn::Conv2dImpl& m, const torch::Tensor& x);
+
 }  // namespace defom::models
