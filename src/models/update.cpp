@@ -24,15 +24,14 @@ static nn::Conv2d make_conv(int64_t in, int64_t out, int64_t k) {
   return nn::Conv2d(nn::Conv2dOptions(in, out, k).padding(k / 2));
 }
 
-// The update blocks' convolutions run every iteration at 1/4 resolution and down: most of a
-// training step's time. Their 3x3 ones go through conv_forward (and the fused z/r gates through
-// conv3x3), which take Winograd F(4x4, 3x3) under model.winograd.
-
 DispHeadImpl::DispHeadImpl(int64_t input_dim, int64_t hidden_dim) {
   conv1 = register_module("conv1", make_conv(input_dim, hidden_dim, 3));
   conv2 = register_module("conv2", make_conv(hidden_dim, 1, 3));
 }
 
+// The update blocks' convolutions run every iteration at 1/4 resolution and down: most of a
+// training step's time. Their 3x3 ones go through conv_forward (and the fused z/r gates through
+// conv3x3), which take Winograd F(4x4, 3x3) under model.winograd.
 torch::Tensor DispHeadImpl::forward(const torch::Tensor& x) {
   return conv_forward(*conv2, conv_forward(*conv1, x).relu_());
 }

@@ -101,7 +101,7 @@ TEST(WinogradConv, ConvForwardTakesOnlyPlain3x3Modules) {
   const auto x = torch::randn({2, 96, 32, 64});
   auto plain = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1));
   auto strided = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1).stride(2));
-  auto dilated = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(2).dilation(2));
+  auto dilated = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1).dilation(2));
   auto unpadded = nn::Conv2d(nn::Conv2dOptions(96, 96, 3));
   auto grouped = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1).groups(2));
   auto reflect = nn::Conv2d(nn::Conv2dOptions(96, 96, 3).padding(1).padding_mode(torch::kReflect));
