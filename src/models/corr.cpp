@@ -47,7 +47,7 @@ torch::Tensor CorrBlock1D::volume(int level) const {
 
 torch::Tensor CorrBlock1D::gather(const std::vector<torch::Tensor>& windows) const {
   // (B*H*W1, C) rows are (B, H, W1, C): permuted to (B, C, H, W1) this is a channels-last
-  // tensor, the layout the motion encoder's convolutions want, with no copy.
+  // tensor with no copy (the model reorders it where NCHW is the faster layout).
   auto rows = windows.size() == 1 ? windows[0] : torch::cat(windows, 1);
   return rows.view({batch_, h_, w1_, -1}).permute({0, 3, 1, 2});
 }

@@ -10,6 +10,7 @@
 
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
+#include "models/runtime.h"
 
 namespace defom::models {
 
@@ -243,6 +244,13 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
       cfg.depth_init ? dav2.init_disp.to(torch::kFloat32)
                      : torch::zeros({B, 1, h / f, w / f}, fmap1.options().dtype(torch::kFloat32));
   t_vol.stop();
+  // The lookups' windows come out channels-last with no copy (CorrBlock1D::gather); the motion
+  // encoder's 64-channel convolutions follow that layout. On a CPU where NCHW is the faster
+  // layout an NCHW model reorders them first (a 36-plane copy): its motion encoder forward +
+  // backward at 64x128 takes 2.0-2.3 s instead of 3.6-4.7 s per ten iterations on AVX2.
+  const auto corr_fmt = channels_last || channels_last_is_faster()
+                            ? torch::MemoryFormat::ChannelsLast
+                            : torch::MemoryFormat::Contiguous;
   const double max_delta = std::pow(2.0, cfg.corr_levels - 1) * cfg.corr_radius;
   std::vector<torch::Tensor> predictions;
   for (int itr = 0; itr < iters; ++itr) {
@@ -254,7 +262,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
     UpdateOutput upd;
     if (itr < scale_iters) {
       StageRange t_look("defom::lookups");
-      auto corr = corr_fn.scale_lookup(disp);
+      auto corr = corr_fn.scale_lookup(disp).contiguous(corr_fmt);
       t_look.stop();
       StageRange t_upd("defom::scale_updates");
       upd = scale_update_block->forward(net, inp, corr, disp, want_mask);
@@ -267,7 +275,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
       }
     } else {
       StageRange t_look("defom::lookups");
-      auto corr = corr_fn.pyramid_lookup(disp);
+      auto corr = corr_fn.pyramid_lookup(disp).contiguous(corr_fmt);
       t_look.stop();
       StageRange t_upd("defom::delta_updates");
       upd = update_block->forward(net, inp, corr, disp, want_mask);
