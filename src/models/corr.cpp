@@ -15,10 +15,12 @@ torch::Tensor CorrBlock1D::correlation(const torch::Tensor& fmap1, const torch::
 }
 
 CorrBlock1D::CorrBlock1D(const torch::Tensor& fmap1, const torch::Tensor& fmap2, int num_levels,
-                         int radius, std::vector<double> scale_list, int scale_radius)
+                         int radius, std::vector<double> scale_list, int scale_radius,
+                         at::MemoryFormat out_format)
     : num_levels_(num_levels),
       radius_(radius),
       scale_radius_(scale_radius),
+      out_format_(out_format),
       scale_list_(std::move(scale_list)) {
   auto corr = correlation(fmap1.to(torch::kFloat32), fmap2.to(torch::kFloat32));
   batch_ = corr.size(0);
@@ -47,9 +49,9 @@ torch::Tensor CorrBlock1D::volume(int level) const {
 
 torch::Tensor CorrBlock1D::gather(const std::vector<torch::Tensor>& windows) const {
   // (B*H*W1, C) rows are (B, H, W1, C): permuted to (B, C, H, W1) this is a channels-last
-  // tensor with no copy (the model reorders it where NCHW is the faster layout).
+  // tensor with no copy; NCHW costs one copy of these few planes.
   auto rows = windows.size() == 1 ? windows[0] : torch::cat(windows, 1);
-  return rows.view({batch_, h_, w1_, -1}).permute({0, 3, 1, 2});
+  return rows.view({batch_, h_, w1_, -1}).permute({0, 3, 1, 2}).contiguous(out_format_);
 }
 
 torch::Tensor CorrBlock1D::pyramid_lookup(const torch::Tensor& disp) const {

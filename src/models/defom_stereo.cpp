@@ -236,21 +236,21 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   StageRange t_vol("defom::corr_volume");
   std::optional<AutocastScope> fp32_corr;
   if (bf16) fp32_corr.emplace(false);  // the correlation volume and lookups stay fp32 (reference)
+  // The motion encoder's convolutions follow the correlation's layout. Its windows are
+  // channels-last as they come; where NCHW is the faster layout (AVX2) an NCHW model takes them
+  // NCHW, as the reference's lookup returns them: its 64-channel convolutions there run about
+  // twice as fast forward + backward.
+  const auto corr_fmt = channels_last || channels_last_is_faster()
+                            ? torch::MemoryFormat::ChannelsLast
+                            : torch::MemoryFormat::Contiguous;
   CorrBlock1D corr_fn(fmap1, fmap2, cfg.corr_levels, cfg.corr_radius, cfg.scale_list,
-                      cfg.scale_corr_radius);
+                      cfg.scale_corr_radius, corr_fmt);
   fp32_corr.reset();
   // The disparity itself is always fp32 (bf16 has 8 mantissa bits: 0.5 px at 100 px).
   torch::Tensor disp =
       cfg.depth_init ? dav2.init_disp.to(torch::kFloat32)
                      : torch::zeros({B, 1, h / f, w / f}, fmap1.options().dtype(torch::kFloat32));
   t_vol.stop();
-  // The lookups' windows come out channels-last with no copy (CorrBlock1D::gather); the motion
-  // encoder's 64-channel convolutions follow that layout. On a CPU where NCHW is the faster
-  // layout an NCHW model reorders them first (a 36-plane copy): its motion encoder forward +
-  // backward at 64x128 takes 2.0-2.3 s instead of 3.6-4.7 s per ten iterations on AVX2.
-  const auto corr_fmt = channels_last || channels_last_is_faster()
-                            ? torch::MemoryFormat::ChannelsLast
-                            : torch::MemoryFormat::Contiguous;
   const double max_delta = std::pow(2.0, cfg.corr_levels - 1) * cfg.corr_radius;
   std::vector<torch::Tensor> predictions;
   for (int itr = 0; itr < iters; ++itr) {
@@ -262,7 +262,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
     UpdateOutput upd;
     if (itr < scale_iters) {
       StageRange t_look("defom::lookups");
-      auto corr = corr_fn.scale_lookup(disp).contiguous(corr_fmt);
+      auto corr = corr_fn.scale_lookup(disp);
       t_look.stop();
       StageRange t_upd("defom::scale_updates");
       upd = scale_update_block->forward(net, inp, corr, disp, want_mask);
@@ -275,7 +275,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
       }
     } else {
       StageRange t_look("defom::lookups");
-      auto corr = corr_fn.pyramid_lookup(disp).contiguous(corr_fmt);
+      auto corr = corr_fn.pyramid_lookup(disp);
       t_look.stop();
       StageRange t_upd("defom::delta_updates");
       upd = update_block->forward(net, inp, corr, disp, want_mask);
