@@ -45,6 +45,11 @@ int main(int argc, char** argv) {
       "--ops", opts.top_ops,
       "after timing, profile one more forward (--train: step) and print the N slowest operators");
   app.add_flag("!--no-peak", opts.measure_peak, "skip the reference convolution measurement");
+  // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
+  app.footer(
+      "Examples:\n"
+      "  defom_bench --size 544x960\n"
+      "  defom_bench --train --size 256x512 --batch 2 --set train.bn_mode=frozen");
   CLI11_PARSE(app, argc, argv);
   try {
     auto cfg = defom::resolve_config(config_opts);

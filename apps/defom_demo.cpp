@@ -42,6 +42,11 @@ int main(int argc, char** argv) {
   app.add_flag("--no-synthetic", no_synthetic,
                "skip the synthetic TEST split (eval.datasets' things)");
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
+  // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
+  app.footer(
+      "Examples:\n"
+      "  defom_demo --config configs/quickstart.yaml --ckpt checkpoints/quickstart/initial.pth "
+      "--name untrained --ckpt checkpoints/quickstart/quickstart.pth --name trained");
   CLI11_PARSE(app, argc, argv);
   try {
     auto cfg = defom::resolve_config(config_opts);

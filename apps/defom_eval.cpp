@@ -100,6 +100,12 @@ int main(int argc, char** argv) {
   submit_flag->excludes(dav2_flag)->excludes(sweep_opt)->excludes(table_opt);
   dav2_flag->excludes(sweep_opt)->excludes(table_opt);
   sweep_opt->excludes(table_opt);
+  // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
+  app.footer(
+      "Examples:\n"
+      "  defom_eval --ckpt checkpoints/defomstereo_vits_sceneflow.pth --dataset middlebury --res "
+      "half\n"
+      "  defom_eval --sweep configs/ablation --ckpt-dir checkpoints/ablation --dataset things");
   CLI11_PARSE(app, argc, argv);
   try {
     defom::models::configure_runtime(threads);
@@ -123,6 +129,14 @@ int main(int argc, char** argv) {
       wopts.overrides = config_opts.overrides;
       wopts.overrides.insert(wopts.overrides.end(), config_opts.flag_overrides.begin(),
                              config_opts.flag_overrides.end());
+      if (config_opts.print_keys || config_opts.print_config) {  // each variant's config
+        if (config_opts.print_keys) std::cout << defom::config_keys_markdown();
+        if (config_opts.print_config)
+          for (const auto& file : defom::eval::list_variant_configs(sweep_dir))
+            std::cout << "# variant " << file << "\n"
+                      << defom::to_yaml(defom::load_config({file}, wopts.overrides)) << "\n";
+        return 0;
+      }
       wopts.ckpt_dir = ckpt_dir;
       wopts.fill_deterministic = popts.fill_deterministic;
       wopts.strict = popts.strict;

@@ -59,6 +59,13 @@ int main(int argc, char** argv) {
       ->group(geo);
   app.add_option("--cloud-preview", iopts.cloud_preview, "top-down view of the point cloud, X.png")
       ->group(geo);
+  // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
+  app.footer(
+      "Examples:\n"
+      "  defom_infer --ckpt checkpoints/defomstereo_vits_sceneflow.pth --left L.png --right R.png "
+      "--out disp.pfm\n"
+      "  defom_infer --ckpt checkpoints/defomstereo_vits_sceneflow.pth --calib stereo.yml --left "
+      "L.png --right R.png --out disp.pfm --depth depth.pfm --cloud cloud.ply");
   CLI11_PARSE(app, argc, argv);
   try {
     auto cfg = defom::resolve_config(config_opts);

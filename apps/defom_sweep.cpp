@@ -51,6 +51,13 @@ int main(int argc, char** argv) {
                "only write the table of the results present under --out (e.g. after a split "
                "sweep) and exit");
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
+  // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
+  app.footer(
+      "Examples:\n"
+      "  defom_sweep --configs configs/ablation --config configs/sweep_synthetic.yaml --steps 300 "
+      "--out results/ablation_synthetic\n"
+      "  defom_sweep --config configs/quickstart.yaml --grid train.lr=1e-4,4e-4 --steps 300 --out "
+      "results/grid");
   CLI11_PARSE(app, argc, argv);
   try {
     opts.base_configs = config_opts.config_files;
@@ -59,6 +66,10 @@ int main(int argc, char** argv) {
     if (seed >= 0) opts.overrides.push_back("train.seed=" + std::to_string(seed));
     for (const auto& g : grid) opts.grid.push_back(defom::train::parse_grid_axis(g));
     opts.evaluate.stop_on_error = on_error == "stop";
+    if (config_opts.print_keys) {
+      std::cout << defom::config_keys_markdown();
+      if (!config_opts.print_config) return 0;
+    }
     if (config_opts.print_config) {
       for (const auto& v : defom::train::list_variants(opts))
         std::cout << "# variant " << v.name << "\n" << defom::to_yaml(v.config) << "\n";

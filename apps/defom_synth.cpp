@@ -63,6 +63,15 @@ int main(int argc, char** argv) {
   app.add_flag("--check", check,
                "write nothing: exit 0 when --out already holds a complete set made with these "
                "options (its defom_synth.json), else print the first difference and exit 3");
+  bool dry_run = false;
+  app.add_flag("--dry-run", dry_run,
+               "write nothing: check the options and print how many pairs of each part would be "
+               "written where");
+  // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
+  app.footer(
+      "Examples:\n"
+      "  defom_synth --out datasets/Synthetic --train 400 --test 40 --size 96x192\n"
+      "  defom_synth --layout list --out datasets/myrig --train 200 --test 20 --dry-run");
   CLI11_PARSE(app, argc, argv);
   try {
     int h = 0, w = 0;
@@ -75,6 +84,15 @@ int main(int argc, char** argv) {
     o.photometric = !no_photometric;
     o.final_pass = !no_final;
     if (no_photos) o.texture_dir.clear();
+    if (dry_run) {
+      const defom::data::SynthCounts n = defom::data::synthetic_counts(o);
+      std::cout << "defom_synth: would write " << n.things_train + n.monkaa + n.driving
+                << " training pairs (" << n.things_train << " FlyingThings3D TRAIN, " << n.monkaa
+                << " Monkaa, " << n.driving << " Driving) and " << n.things_test
+                << " TEST pairs of " << h << "x" << w << " to " << o.out << " (" << o.layout
+                << " layout" << (o.rig ? ", with the raw rig" : "") << ")\n";
+      return 0;
+    }
     if (check) {
       const std::string why = defom::data::synthetic_output_difference(o);
       std::cout << "defom_synth: " << (why.empty() ? o.out + " is up to date" : why) << "\n";

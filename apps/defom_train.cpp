@@ -44,6 +44,11 @@ int main(int argc, char** argv) {
                  "distributed: address of rank 0's machine (env MASTER_ADDR, default 127.0.0.1)");
   app.add_option("--master-port", master_port,
                  "distributed: free TCP port on rank 0's machine (env MASTER_PORT, default 29500)");
+  // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
+  app.footer(
+      "Examples:\n"
+      "  defom_train --config configs/sceneflow.yaml\n"
+      "  defom_train --config configs/quickstart.yaml --set train.num_steps=200 --resume");
   CLI11_PARSE(app, argc, argv);
   std::shared_ptr<defom::train::Distributed> group;
   try {

@@ -1,8 +1,8 @@
 # bf16 training against fp32 (scripts/bf16_check.sh): the quickstart's trained baseline
 # fine-tuned for 80 steps at a small crop, once per precision and seed, every run from the same
 # weights, then scored on the synthetic TEST split. Small because bf16 runs on LibTorch's
-# reference kernels on a CPU without AVX-512 (BW/VL/DQ): 14-18 s per step here on 2 AVX2
-# cores against 0.6-0.8 s in fp32 (README, "bf16 training against fp32").
+# reference kernels, much slower than fp32, on a CPU without AVX-512 (BW/VL/DQ)
+# (docs/training.md, "bf16 training against fp32").
 include: quickstart.yaml
 train:
   name: bf16_check

@@ -9,7 +9,7 @@ model:
   dav2_checkpoint: checkpoints/depth_anything_v2_vits.pth
 train:
   name: quickstart_full
-  lr: 2.0e-4  # the Scene Flow recipe's: quickstart.yaml's 5e-4 was measured for the baseline only
+  lr: 2.0e-4  # the Scene Flow recipe's: quickstart.yaml's 5e-4 is chosen for the baseline only
   scale_iters: 2
 eval:
   scale_iters: 4

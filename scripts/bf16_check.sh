@@ -6,8 +6,8 @@
 # master weights learned); the bf16 runs also in bf16 (end to end). Prints a markdown table.
 # Usage: scripts/bf16_check.sh [--fp32-seeds "1234 1 2"] [--bf16-seeds "1234"]
 # Needs a finished scripts/quickstart.sh (datasets/Synthetic, checkpoints/quickstart/quickstart.pth).
-# Re-running resumes unfinished runs and skips finished ones. Without AVX-512 (BW/VL/DQ) a bf16
-# run takes 20-25 minutes on 2 cores (LibTorch's reference kernels), an fp32 run ~1 minute.
+# Re-running resumes unfinished runs and skips finished ones. Without AVX-512 (F/BW/VL/DQ) bf16
+# runs on LibTorch's reference kernels and takes many times as long as fp32.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FP32_SEEDS="1234 1 2"

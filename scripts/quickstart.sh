@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The README's first command: set-up, build, then the embedded default end to end:
+# Set-up, build, then the embedded default end to end (docs/getting-started.md):
 #   1. defom_synth   a synthetic stereo set with exact ground truth (datasets/Synthetic)
-#   2. defom_train   configs/quickstart.yaml: the paper's baseline variant, ~10-40 minutes on 2 cores
+#   2. defom_train   configs/quickstart.yaml: the paper's baseline variant (its log prints the rate and an ETA)
 #   3. defom_demo    untrained vs trained on the synthetic TEST split and on opencv-doc's Aloe pair
 #                    (quarter resolution) beside OpenCV's StereoSGBM; PNGs in results/quickstart/
 #   4. defom_eval    both checkpoints on the synthetic TEST split: the table's numbers again
@@ -34,10 +34,10 @@ BIN=./build
 DATA=datasets/Synthetic
 OUT=results/$RUN
 
-# Near scenes: each scene's disparities raised by up to 16 px, all below 32 (README: this trains
-# the baseline to beat SGBM on Aloe; a wider range trained worse in this budget).
-# A set from an earlier quickstart (other options, or Aloe crops among its textures) is made
-# again: defom_synth --check compares the set's defom_synth.json with these options.
+# Near scenes: each scene's disparities raised by up to 16 px, all below 32 (the range that the
+# baseline learns within the 800 steps; docs/sweeps.md compares ranges).
+# A set made with other options is made again: defom_synth --check compares the set's
+# defom_synth.json with these options.
 SYNTH=(--out "$DATA" --train 400 --test 40 --size 96x192 --max-disp 32 --disp-shift 16 --seed 0)
 if ! WHY=$($BIN/defom_synth "${SYNTH[@]}" --check); then
   OVERWRITE=""

@@ -6,7 +6,7 @@
 set -euo pipefail
 
 PACKAGES=(
-  build-essential cmake ninja-build ccache pkg-config git
+  build-essential cmake ninja-build ccache pkg-config git iproute2
   libtorch-dev libopenblas0-openmp libgloo-dev
   libopencv-dev opencv-doc
   libyaml-cpp-dev libcli11-dev nlohmann-json3-dev libspdlog-dev

@@ -220,6 +220,11 @@ const std::vector<std::string>& known_eval_datasets();
 // `data.roots.<name>=<path>`, and `data.custom`, set as `data.custom.<name>.<key>=<value>`).
 std::vector<std::string> config_keys();
 
+// Every key with its default (as to_yaml prints it) and its one-line description: a markdown
+// table `| key | default | what it does |`, one row per key in to_yaml order, then the keys of
+// one data.custom.<name> entry (what --print-keys prints; docs/configuration.md "Every key").
+std::string config_keys_markdown();
+
 // Root of one dataset: data.roots[name] if set, else datasets_root/default_dir.
 std::string dataset_root(const DataConfig& data, const std::string& name,
                          const std::string& default_dir);

@@ -39,6 +39,10 @@ void add_config_options(CLI::App& app, ConfigOptions& opts) {
                "Print the fully resolved configuration (defaults + files + --set) as YAML and "
                "exit; the output is itself a valid --config file.")
       ->group(group);
+  app.add_flag("--print-keys", opts.print_keys,
+               "Print every configuration key with its default and meaning (a markdown table) "
+               "and exit.")
+      ->group(group);
 }
 
 void add_iteration_options(CLI::App& app, ConfigOptions& opts) {
@@ -126,8 +130,9 @@ Config resolve_config(const ConfigOptions& opts) {
 }
 
 bool maybe_print_config(const ConfigOptions& opts, const Config& cfg, std::ostream& out) {
-  if (!opts.print_config) return false;
-  out << to_yaml(cfg);
+  if (!opts.print_keys && !opts.print_config) return false;
+  if (opts.print_keys) out << config_keys_markdown();
+  if (opts.print_config) out << to_yaml(cfg);
   out.flush();
   return true;
 }

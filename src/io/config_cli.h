@@ -1,7 +1,8 @@
-// Command-line glue for the configuration (CLI11): every binary registers the same three options
+// Command-line glue for the configuration (CLI11): every binary registers the same four options
 //   --config FILE      YAML config, repeatable; layered in the order given
 //   --set KEY=VALUE    override one key (value in YAML syntax), repeatable; applied after files
 //   --print-config     print the fully resolved configuration and exit
+//   --print-keys       print every key with its default and meaning (a markdown table) and exit
 // and resolves them with resolve_config(). Torch-free.
 #pragma once
 
@@ -22,12 +23,13 @@ struct ConfigOptions {
   std::vector<std::string> config_files;  // --config, in command-line order
   std::vector<std::string> overrides;     // --set, in command-line order
   bool print_config = false;              // --print-config
+  bool print_keys = false;                // --print-keys
   // Overrides from a binary's own flags (add_iteration_options), applied after --set.
   std::vector<std::string> flag_overrides;
 };
 
-// Registers --config/-c, --set/-s and --print-config on app, writing into opts (which must
-// outlive app.parse()). The options go into a "Configuration" group of the help.
+// Registers --config/-c, --set/-s, --print-config and --print-keys on app, writing into opts (which
+// must outlive app.parse()). The options go into a "Configuration" group of the help.
 void add_config_options(CLI::App& app, ConfigOptions& opts);
 
 // --iters N and --scale-iters N: the test-mode iterations, eval.valid_iters and eval.scale_iters
@@ -50,8 +52,9 @@ void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& g
 // overrides -> validate. Throws ConfigError.
 Config resolve_config(const ConfigOptions& opts);
 
-// If --print-config was given, writes to_yaml(cfg) to out and returns true (the caller then
-// exits with status 0); otherwise returns false and prints nothing.
+// If --print-keys or --print-config was given, writes config_keys_markdown() (--print-keys), then
+// to_yaml(cfg) (--print-config) to out and returns true (the caller then exits with status 0);
+// otherwise returns false and prints nothing.
 bool maybe_print_config(const ConfigOptions& opts, const Config& cfg, std::ostream& out);
 
 }  // namespace defom

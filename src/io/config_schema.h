@@ -24,6 +24,7 @@ struct Field {
   const char* section;
   const char* name;
   Accessor get;
+  const char* doc;  // one line: what the key does and its allowed values (no trailing period)
   std::string key() const { return std::string(section) + "." + name; }
 };
 
@@ -37,6 +38,7 @@ using CustomMember =
 struct CustomField {
   const char* name;
   CustomMember member;
+  const char* doc;  // as Field::doc
 };
 
 const std::vector<CustomField>& custom_fields();

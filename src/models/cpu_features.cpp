@@ -18,6 +18,13 @@ Isa detect_isa() {
   return Isa::kAvx512CoreBf16;
 }
 
+// Refuses a kernel choice this CPU cannot run; `what` names where the choice came from.
+void require_runnable(KernelChoice c, const std::string& what) {
+  if (!can_run(c))
+    throw std::invalid_argument(what + ": this CPU is " + isa_name(host_isa()) +
+                                " and cannot run it");
+}
+
 // -1: no scope; otherwise the forced enum value.
 std::atomic<int> forced_kernels{-1};
 std::atomic<int> forced_layout{-1};
@@ -32,9 +39,7 @@ KernelChoice env_kernel_choice() {
     } catch (const std::invalid_argument& e) {
       throw std::invalid_argument(std::string("DEFOM_KERNELS: ") + e.what());
     }
-    if (!can_run(c))
-      throw std::invalid_argument(std::string("DEFOM_KERNELS=") + env + ": this CPU is " +
-                                  isa_name(host_isa()) + " and cannot run it");
+    require_runnable(c, std::string("DEFOM_KERNELS=") + env);
     return c;
   }();
   return choice;
@@ -103,9 +108,7 @@ const char* kernel_path_name(KernelPath p) {
 }
 
 KernelsScope::KernelsScope(KernelChoice c) : previous_(forced_kernels.load()) {
-  if (!can_run(c))
-    throw std::invalid_argument(std::string("kernel choice ") + kernel_choice_name(c) +
-                                ": this CPU is " + isa_name(host_isa()) + " and cannot run it");
+  require_runnable(c, std::string("kernel choice ") + kernel_choice_name(c));
   forced_kernels.store(static_cast<int>(c));
 }
 KernelsScope::~KernelsScope() { forced_kernels.store(previous_); }

@@ -1,7 +1,12 @@
 // c10d rendezvous (TCPStore) and Gloo collectives for data-parallel training (see distributed.h).
 #include "train/distributed.h"
 
+#include <arpa/inet.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
 #include <torch/torch.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
@@ -42,6 +47,36 @@ int env_int(const char* name, int fallback) {
 
 bool is_loopback(const std::string& addr) {
   return addr == "localhost" || addr.rfind("127.", 0) == 0 || addr == "::1";
+}
+
+// The local address the kernel would send from to reach `host` (a UDP socket connected to it:
+// nothing is sent), or "" when `host` does not resolve or no route leads there. On the master
+// itself that is MASTER_ADDR.
+std::string local_address_towards(const std::string& host) {
+  addrinfo hints{};
+  hints.ai_family = AF_UNSPEC;
+  hints.ai_socktype = SOCK_DGRAM;
+  addrinfo* found = nullptr;
+  if (::getaddrinfo(host.c_str(), "9", &hints, &found) != 0 || !found) return "";
+  std::string address;
+  for (addrinfo* a = found; a && address.empty(); a = a->ai_next) {
+    const int s = ::socket(a->ai_family, SOCK_DGRAM, 0);
+    if (s < 0) continue;
+    sockaddr_storage local{};
+    socklen_t len = sizeof(local);
+    char text[INET6_ADDRSTRLEN] = {};
+    if (::connect(s, a->ai_addr, a->ai_addrlen) == 0 &&
+        ::getsockname(s, reinterpret_cast<sockaddr*>(&local), &len) == 0) {
+      const void* raw =
+          local.ss_family == AF_INET
+              ? static_cast<const void*>(&reinterpret_cast<sockaddr_in*>(&local)->sin_addr)
+              : static_cast<const void*>(&reinterpret_cast<sockaddr_in6*>(&local)->sin6_addr);
+      if (::inet_ntop(local.ss_family, raw, text, sizeof text)) address = text;
+    }
+    ::close(s);
+  }
+  ::freeaddrinfo(found);
+  return address;
 }
 
 std::chrono::milliseconds millis(double seconds) {
@@ -167,12 +202,24 @@ Distributed::Distributed(const DistOptions& options) : opt_(options), impl_(new 
   }
   try {
     auto go = c10d::ProcessGroupGloo::Options::create(timeout);
-    if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME"); ifname && *ifname)
+    // Which address the ranks connect to each other on. PyTorch's default is the address this
+    // machine's hostname resolves to, which on a host whose /etc/hosts maps it to 127.0.1.1
+    // (Debian's default) or to another network's address makes Gloo listen where the peers
+    // cannot reach it. Without GLOO_SOCKET_IFNAME the address is the one that routes to
+    // MASTER_ADDR instead: the network every rank shares with the master.
+    if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME"); ifname && *ifname) {
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForInterface(ifname));
-    else if (is_loopback(opt_.master_addr))
+      endpoint_ = std::string("interface ") + ifname + " (GLOO_SOCKET_IFNAME)";
+    } else if (is_loopback(opt_.master_addr)) {
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname("127.0.0.1"));
-    else
+      endpoint_ = "127.0.0.1";
+    } else if (const std::string local = local_address_towards(opt_.master_addr); !local.empty()) {
+      go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname(local));
+      endpoint_ = local + " (the address that routes to MASTER_ADDR " + opt_.master_addr + ")";
+    } else {
       go->devices.push_back(c10d::ProcessGroupGloo::createDefaultDevice());
+      endpoint_ = "the hostname's address (no route to MASTER_ADDR " + opt_.master_addr + ")";
+    }
     impl_->pg =
         c10::make_intrusive<c10d::ProcessGroupGloo>(impl_->store, opt_.rank, opt_.world_size, go);
   } catch (const std::exception& e) {

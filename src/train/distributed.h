@@ -53,7 +53,8 @@ class Distributed {
  public:
   // Rendezvous at master_addr:master_port (rank 0 hosts the TCPStore) and connects the Gloo
   // process group. Throws DistributedError if the peers do not all arrive within timeout_s.
-  // Set GLOO_SOCKET_IFNAME to choose the network interface (as with PyTorch).
+  // Gloo listens on the interface named by GLOO_SOCKET_IFNAME (as with PyTorch) or else on the
+  // local address that routes to master_addr (endpoint() says which).
   explicit Distributed(const DistOptions& options);
   ~Distributed();
   Distributed(const Distributed&) = delete;
@@ -63,6 +64,9 @@ class Distributed {
   int world_size() const { return opt_.world_size; }
   bool is_main() const { return opt_.rank == 0; }
   const DistOptions& options() const { return opt_; }
+  // Where this rank's Gloo connections are made, for the log ("10.0.0.2 (the address that
+  // routes to MASTER_ADDR 10.0.0.1)").
+  const std::string& endpoint() const { return endpoint_; }
 
   // The global step named in error messages.
   void set_step(int64_t step) { step_ = step; }
@@ -109,6 +113,7 @@ class Distributed {
   void guarded(const char* what, Fn&& fn);
 
   DistOptions opt_;
+  std::string endpoint_;
   int64_t step_ = -1;
   std::unique_ptr<Impl> impl_;
 };

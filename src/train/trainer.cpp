@@ -162,8 +162,9 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
     }
     // DDP's initial synchronisation: rank 0's parameters and buffers everywhere.
     dist.broadcast(unique_tensors(*model_));
-    log << "distributed: " << world << " ranks (Gloo), " << cfg_.train.batch_size / world
-        << " of the batch of " << cfg_.train.batch_size << " on each\n";
+    log << "distributed: " << world << " ranks (Gloo on " << dist.endpoint() << "), "
+        << cfg_.train.batch_size / world << " of the batch of " << cfg_.train.batch_size
+        << " on each\n";
   }
   if (is_main()) {
     fs::create_directories(run_dir());

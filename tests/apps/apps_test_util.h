@@ -8,15 +8,9 @@
 // what the binaries wrote through the project's own readers.
 #pragma once
 
-#include <fcntl.h>
 #include <gtest/gtest.h>
-#include <signal.h>
-#include <spawn.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <atomic>
-#include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <memory>
@@ -25,9 +19,8 @@
 #include <thread>
 #include <vector>
 
+#include "process_test_util.h"
 #include "test_util.h"
-
-extern char** environ;
 
 namespace defom::testing {
 
@@ -63,7 +56,8 @@ inline std::string binary_path(const std::string& name) {
 // thread (OMP_NUM_THREADS=1 unless `env` sets it): on the shared 2-core machine a second
 // intra-op thread made the tiny forwards 3x slower, and run_binaries below runs two at a time.
 inline ProcResult run_binary(const std::string& name, const std::vector<std::string>& args,
-                             std::vector<std::string> env = {}, double guard_s = kHangGuardS) {
+                             std::vector<std::string> env = {}, double guard_s = kHangGuardS,
+                             const std::string& cwd = "") {
   bool threads_set = false;
   for (const auto& e : env) threads_set |= e.rfind("OMP_NUM_THREADS=", 0) == 0;
   if (!threads_set) env.push_back("OMP_NUM_THREADS=1");
@@ -80,47 +74,12 @@ inline ProcResult run_binary(const std::string& name, const std::vector<std::str
   }
   TempDir io("proc");
   const std::string out_file = io.file("stdout"), err_file = io.file("stderr");
-  std::vector<std::string> envs;
-  for (char** e = environ; *e; ++e) {
-    const std::string s(*e);
-    bool overridden = false;
-    for (const auto& x : env) overridden |= s.substr(0, s.find('=')) == x.substr(0, x.find('='));
-    if (!overridden) envs.push_back(s);
-  }
-  envs.insert(envs.end(), env.begin(), env.end());
-  std::vector<char*> argv, envp;
-  argv.push_back(const_cast<char*>(exe.c_str()));
-  for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-  argv.push_back(nullptr);
-  for (const auto& e : envs) envp.push_back(const_cast<char*>(e.c_str()));
-  envp.push_back(nullptr);
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_addopen(&fa, 0, "/dev/null", O_RDONLY, 0);
-  posix_spawn_file_actions_addopen(&fa, 1, out_file.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  posix_spawn_file_actions_addopen(&fa, 2, err_file.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  pid_t pid = -1;
-  const int rc = posix_spawn(&pid, exe.c_str(), &fa, nullptr, argv.data(), envp.data());
-  posix_spawn_file_actions_destroy(&fa);
-  if (rc != 0) {
-    r.err = "posix_spawn failed: " + std::to_string(rc) + "\n";
-    return r;
-  }
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(guard_s);
-  int status = 0;
-  while (true) {
-    const pid_t w = ::waitpid(pid, &status, WNOHANG);
-    if (w == pid) break;
-    if (std::chrono::steady_clock::now() > deadline) {
-      ::kill(pid, SIGKILL);
-      ::waitpid(pid, &status, 0);
-      r.hung = true;
-      break;
-    }
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
-  if (WIFEXITED(status)) r.exit_code = WEXITSTATUS(status);
-  if (WIFSIGNALED(status)) r.exit_code = 128 + WTERMSIG(status);
+  std::vector<std::string> argv = {exe};
+  argv.insert(argv.end(), args.begin(), args.end());
+  const pid_t pid = start_process(argv, env, {out_file, err_file, false, cwd}, &r.err);
+  if (pid < 0) return r;
+  r.exit_code = wait_process(pid, guard_s);
+  r.hung = r.exit_code == -1;
   r.out = slurp(out_file);
   r.err = slurp(err_file);
   return r;
@@ -129,6 +88,7 @@ inline ProcResult run_binary(const std::string& name, const std::vector<std::str
 struct Invocation {
   std::string binary;
   std::vector<std::string> args;
+  std::string cwd = {};  // "" = this process's working directory
 };
 
 // Runs independent invocations, `jobs` at a time (the refusal tables: each run is mostly the
@@ -140,7 +100,7 @@ inline std::vector<ProcResult> run_binaries(const std::vector<Invocation>& runs,
   for (int j = 0; j < jobs; ++j)
     workers.emplace_back([&] {
       for (size_t i; (i = next.fetch_add(1)) < runs.size();)
-        results[i] = run_binary(runs[i].binary, runs[i].args);
+        results[i] = run_binary(runs[i].binary, runs[i].args, {}, kHangGuardS, runs[i].cwd);
     });
   for (auto& w : workers) w.join();
   return results;

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "apps/apps_test_util.h"
+#include "apps/docs_test_util.h"
 #include "io/formats.h"
 
 using namespace defom::testing;
@@ -96,6 +97,39 @@ TEST(CliDemo, TableRowsForTwoCheckpointsAndSgbm) {
   EXPECT_TRUE(Contains(table, "| OpenCV StereoSGBM | n/a | n/a | n/a | n/a |" + cells(sgbm) + "\n"))
       << table;
   EXPECT_GT(sgbm["epe"].get<double>(), 0.0);
+
+  // The README's quickstart table is this table as scripts/quickstart.sh makes it (defom_demo
+  // with --name untrained and trained, Aloe at its default x0.25): the same header, the same rows,
+  // and each cell as the demo writes it (n/a where it writes n/a, else as many decimals).
+  const auto readme = table_starting_with(slurp(std::string(DEFOM_SOURCE_DIR) + "/README.md"),
+                                          "| method | synthetic EPE |");
+  const auto demo = table_starting_with(table, "| method | synthetic EPE |");
+  ASSERT_EQ(readme.size(), demo.size()) << "README.md's quickstart table:\n"
+                                        << ::testing::PrintToString(readme) << "\ndemo:\n"
+                                        << table;
+  auto decimals = [](const std::string& cell) {
+    const size_t dot = cell.find('.');
+    return cell == "n/a"              ? -1
+           : dot == std::string::npos ? 0
+                                      : static_cast<int>(cell.size() - dot - 1);
+  };
+  for (size_t i = 0; i < demo.size(); ++i) {
+    auto want = table_cells(demo[i]), got = table_cells(readme[i]);
+    ASSERT_EQ(got.size(), want.size()) << readme[i] << "\n" << demo[i];
+    for (size_t k = 0; k < want.size(); ++k) {
+      if (i == 0) {
+        EXPECT_EQ(got[k], k == 5 ? std::string("aloeL (x0.25) EPE") : want[k]) << readme[i];
+      } else if (i == 1 || k == 0) {
+        EXPECT_EQ(got[k], want[k]) << readme[i];
+      } else {
+        EXPECT_EQ(decimals(got[k]), decimals(want[k])) << readme[i] << "\n" << demo[i];
+      }
+    }
+  }
+  // scripts/quickstart.sh names the rows as the README does.
+  const std::string quickstart = slurp(std::string(DEFOM_SOURCE_DIR) + "/scripts/quickstart.sh");
+  EXPECT_TRUE(Contains(quickstart, "--name untrained")) << "scripts/quickstart.sh";
+  EXPECT_TRUE(Contains(quickstart, "--name trained")) << "scripts/quickstart.sh";
   // One training step moved the weights: the two rows differ.
   EXPECT_NE(doc["untrained"]["aloeL"]["regions"]["all"]["values"]["epe"],
             doc["trained"]["aloeL"]["regions"]["all"]["values"]["epe"]);

@@ -197,7 +197,7 @@ INSTANTIATE_TEST_SUITE_P(Variants, TestModeGolden,
                          });
 
 // model.precision bf16 is an approximation: its cost against the reference's fp32 output is
-// measured here and bounded (the README states the figures).
+// measured here and bounded (docs/training.md states the bounds).
 TEST(TestModeGoldenBf16, Batch2TestMode32IterationsWithinBound) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("model_vits_b2_96x160_test.json");

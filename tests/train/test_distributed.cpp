@@ -7,13 +7,10 @@
 // No test here depends on how fast the machine is: the runs' collective timeout
 // (kDistTimeoutS) is far above anything a healthy rank waits for, the limits on the runs
 // (kHangGuardS) only stop a hung test, and the long validation is made long by a test hook.
-#include <fcntl.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
 #include <signal.h>
-#include <spawn.h>
 #include <sys/socket.h>
-#include <sys/wait.h>
 #include <torch/torch.h>
 #include <unistd.h>
 
@@ -40,230 +37,22 @@
 #include "models/defom_stereo.h"
 #include "models/fill.h"
 #include "test_util.h"
+#include "train/dist_train_test_util.h"
 #include "train/distributed.h"
 #include "train/distributed_test_util.h"
 #include "train/schedule.h"
 #include "train/step.h"
-
-extern char** environ;
 
 using namespace defom;
 namespace fs = std::filesystem;
 namespace tu = defom::testing;
 using defom::testing::free_port;
 using defom::testing::run_two_ranks;
+using namespace defom::testing;  // the process-run helpers of dist_train_test_util.h
 
 namespace {
 
 // ---- helpers -----------------------------------------------------------------------------------
-
-struct Child {
-  pid_t pid = -1;
-  std::string out;  // stdout+stderr file
-};
-
-// Starts `args` with the current environment plus `env`, output to `out`.
-Child spawn(const std::vector<std::string>& args, const std::vector<std::string>& env,
-            const std::string& out) {
-  std::vector<std::string> envs;
-  std::set<std::string> overridden;
-  for (const auto& e : env) overridden.insert(e.substr(0, e.find('=')));
-  for (char** e = environ; *e; ++e) {
-    const std::string s(*e);
-    if (!overridden.count(s.substr(0, s.find('=')))) envs.push_back(s);
-  }
-  envs.insert(envs.end(), env.begin(), env.end());
-  std::vector<char*> argv, envp;
-  for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-  argv.push_back(nullptr);
-  for (const auto& e : envs) envp.push_back(const_cast<char*>(e.c_str()));
-  envp.push_back(nullptr);
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_addopen(&fa, 1, out.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  posix_spawn_file_actions_adddup2(&fa, 1, 2);
-  Child c;
-  c.out = out;
-  if (posix_spawn(&c.pid, argv[0], &fa, nullptr, argv.data(), envp.data()) != 0) c.pid = -1;
-  posix_spawn_file_actions_destroy(&fa);
-  return c;
-}
-
-// Exit code of the child (128+signal if killed), or -1 if it is still running after timeout_s
-// (it is then killed).
-int wait_for(Child& c, double timeout_s) {
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
-  while (true) {
-    int status = 0;
-    const pid_t r = ::waitpid(c.pid, &status, WNOHANG);
-    if (r == c.pid) {
-      c.pid = -1;
-      if (WIFEXITED(status)) return WEXITSTATUS(status);
-      if (WIFSIGNALED(status)) return 128 + WTERMSIG(status);
-      return -2;
-    }
-    if (std::chrono::steady_clock::now() > deadline) {
-      ::kill(c.pid, SIGKILL);
-      ::waitpid(c.pid, &status, 0);
-      c.pid = -1;
-      return -1;
-    }
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
-  }
-}
-
-const std::string kTrain = std::string(DEFOM_BINARY_DIR) + "/defom_train";
-
-// The collective timeout of the two-process runs (train.dist_timeout_s): far above anything a
-// rank of a healthy run waits for (the other process's start-up, a step, rank 0's checkpoint
-// writes: seconds each, under load too), however slow or loaded the machine; not more, since
-// the long-validation test must outlast it.
-constexpr int kDistTimeoutS = 60;
-
-// How long a test lets one defom_train run go before it kills it and fails: a hang guard only
-// (the runs take seconds, the long-validation one a little over a minute), well under
-// ctest's 900 s per test.
-constexpr double kHangGuardS = 300;
-
-// A fake Scene Flow tree, clean and final passes with 2 FlyingThings3D TRAIN frames, 1 Monkaa
-// and 1 Driving frame each (8 samples): random texture shifted by a constant disparity (dense,
-// every pixel valid, so every rank's loss averages over as many pixels).
-void sceneflow_tree(const std::string& root) {
-  const int w = 112, h = 80;
-  const std::vector<std::pair<std::string, std::string>> parts = {
-      {"FlyingThings3D", "TRAIN/A/0000"},
-      {"FlyingThings3D", "TRAIN/B/0001"},
-      {"Monkaa", "a_rain_of_stones_x2"},
-      {"Driving", "15mm_focallength/scene_forwards/fast"}};
-  int f = 0;
-  for (const char* pass : {"clean", "final"}) {
-    for (const auto& [sub, rest] : parts) {
-      const std::string img = root + "/" + sub + "/frames_" + pass + "pass/" + rest + "/";
-      const std::string dsp = root + "/" + sub + "/disparity/" + rest + "/";
-      for (const char* side : {"left", "right"}) {
-        fs::create_directories(img + side);
-        fs::create_directories(dsp + side);
-      }
-      const int d = 2 + f % 5;
-      cv::RNG rng(100 + f++);
-      cv::Mat tex(h, w + d, CV_8UC3);
-      rng.fill(tex, cv::RNG::UNIFORM, 0, 255);
-      ASSERT_TRUE(cv::imwrite(img + "left/0006.png", tex(cv::Rect(d, 0, w, h))));
-      ASSERT_TRUE(cv::imwrite(img + "right/0006.png", tex(cv::Rect(0, 0, w, h))));
-      const cv::Mat disp(h, w, CV_32FC1, cv::Scalar(static_cast<float>(d)));
-      io::write_pfm(dsp + "left/0006.pfm", disp);
-      io::write_pfm(dsp + "right/0006.pfm", disp);
-    }
-  }
-}
-
-// The DEFOM baseline variant (no DAv2) at a tiny crop, or with `full` the full ViT-S model
-// (random DINOv2 weights) with one scale update and drop path off: drop path draws per sample
-// from each process's generator, so ranks with one sample each draw other masks than one
-// process with both (in the reference's DDP runs too).
-std::string write_config(const tu::TempDir& dir, int num_steps, bool full = false) {
-  const std::string path = dir.file("tiny.yaml");
-  std::ofstream f(path);
-  f << "model:\n"
-    << (full ? "  drop_path_rate: 0.0\n"
-             : "  use_defom_context: false\n  use_defom_feature: false\n  depth_init: false\n"
-               "  scale_update: false\n")
-    << "train:\n"
-       "  batch_size: 2\n  num_steps: "
-    << num_steps << "\n  image_size: [64, 96]\n  train_iters: 3\n  scale_iters: " << (full ? 1 : 0)
-    << "\n"
-       "  num_workers: 0\n  save_latest_ckpt_freq: 1\n  save_ckpt_freq: 1000\n  log_freq: 1\n"
-       "  val_freq: 1000\n  dist_timeout_s: "
-    << kDistTimeoutS
-    << "\n"
-       "eval:\n  scale_iters: "
-    << (full ? 1 : 0)
-    << "\n"
-       "data:\n  roots:\n    sceneflow: "
-    << dir.file("SceneFlow") << "\n";
-  return path;
-}
-
-std::vector<std::string> train_args(const std::string& config, const std::string& dir,
-                                    const std::string& name) {
-  return {kTrain,      "--config",
-          config,      "--no-validation",
-          "--threads", "1",
-          "--set",     "train.name=" + name,
-          "--set",     "train.checkpoint_dir=" + dir + "/checkpoints",
-          "--set",     "train.log_dir=" + dir + "/runs"};
-}
-
-// A custom validation list (data.custom.<name>.list) of the tree's clean and final FlyingThings3D
-// and Monkaa pairs (4), `repeats` times.
-std::string validation_list(const tu::TempDir& dir, int repeats) {
-  std::string list;
-  for (int rep = 0; rep < repeats; ++rep)
-    for (const char* pass : {"clean", "final"})
-      for (const char* rest : {"FlyingThings3D/%s/TRAIN/A/0000", "Monkaa/%s/a_rain_of_stones_x2"}) {
-        char img[256], dsp[256];
-        std::snprintf(img, sizeof img, rest, (std::string("frames_") + pass + "pass").c_str());
-        std::snprintf(dsp, sizeof dsp, rest, "disparity");
-        list += std::string("SceneFlow/") + img + "/left/0006.png SceneFlow/" + img +
-                "/right/0006.png SceneFlow/" + dsp + "/left/0006.pfm\n";
-      }
-  const std::string path = dir.file("val.txt");
-  std::ofstream(path) << list;
-  return path;
-}
-
-// train_args with validation on `list` every `val_freq` steps.
-std::vector<std::string> validating_train_args(const std::string& config, const std::string& dir,
-                                               const std::string& name, const std::string& list,
-                                               int val_freq) {
-  auto a = train_args(config, dir, name);
-  a.erase(std::find(a.begin(), a.end(), "--no-validation"));
-  a.insert(a.end(), {"--set", "train.val_freq=" + std::to_string(val_freq), "--set",
-                     "train.val_dataset=custom:val", "--set", "data.custom.val.list=" + list});
-  return a;
-}
-
-// The records of a train.jsonl with a "validation".
-std::vector<nlohmann::json> read_validations(const std::string& path) {
-  std::vector<nlohmann::json> out;
-  std::ifstream in(path);
-  for (std::string line; std::getline(in, line);) {
-    if (line.empty()) continue;
-    auto j = nlohmann::json::parse(line);
-    if (j.contains("validation")) out.push_back(j);
-  }
-  return out;
-}
-
-std::vector<std::string> rank_env(int rank, int world, int port) {
-  return {"RANK=" + std::to_string(rank),
-          "WORLD_SIZE=" + std::to_string(world),
-          "LOCAL_RANK=" + std::to_string(rank),
-          "LOCAL_WORLD_SIZE=" + std::to_string(world),
-          "MASTER_ADDR=127.0.0.1",
-          "MASTER_PORT=" + std::to_string(port)};
-}
-
-// The records of a train.jsonl with a "loss" (one per logged step).
-std::vector<nlohmann::json> read_jsonl(const std::string& path) {
-  std::vector<nlohmann::json> out;
-  std::ifstream in(path);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.empty()) continue;
-    auto j = nlohmann::json::parse(line);
-    if (j.contains("loss")) out.push_back(j);
-  }
-  return out;
-}
-
-size_t count_files(const std::string& dir) {
-  if (!fs::exists(dir)) return 0;
-  size_t n = 0;
-  for (const auto& e : fs::recursive_directory_iterator(dir))
-    if (e.is_regular_file()) ++n;
-  return n;
-}
 
 // In-memory samples whose left image encodes the index (loader sharding).
 class IndexDataset : public data::StereoDataset {
@@ -454,34 +243,16 @@ TEST_P(DistributedTrainVariants, TwoRanksMatchOneProcessWithTheGlobalBatch) {
   }
   // The weights. AdamW turns gradient elements that are ~0 into ~lr-sized steps of either sign,
   // so a few elements may differ by up to a step (a few lr): the update as a whole must agree.
-  auto a = io::load_state_dict(dir.file("checkpoints/single/single.pth"));
-  auto b = io::load_state_dict(dir.file("checkpoints/dist/dist.pth"));
-  auto init = io::load_state_dict(dir.file("checkpoints/dist/initial.pth"));
-  ASSERT_EQ(a.size(), b.size());
-  ASSERT_EQ(a.size(), init.size());
-  double max_diff = 0.0, diff2 = 0.0, update2 = 0.0;
-  for (size_t i = 0; i < a.size(); ++i) {
-    ASSERT_EQ(a[i].first, b[i].first);
-    if (!a[i].second.is_floating_point()) {
-      EXPECT_TRUE(torch::equal(a[i].second, b[i].second)) << a[i].first;
-      continue;
-    }
-    const auto d = (a[i].second - b[i].second).to(torch::kFloat64);
-    const auto u = (a[i].second - init[i].second).to(torch::kFloat64);
-    max_diff = std::max(max_diff, d.abs().max().item<double>());
-    diff2 += d.pow(2).sum().item<double>();
-    update2 += u.pow(2).sum().item<double>();
-  }
-  const double rel = std::sqrt(diff2 / update2);
-  std::cerr << "weights: max |single - 2 ranks| " << max_diff << ", |difference| / |update| " << rel
-            << ", |update| " << std::sqrt(update2) << "\n";
-  EXPECT_GT(update2, 1e-4);  // training moved the weights
+  const tu::WeightsComparison w = tu::compare_weights(dir.file("checkpoints/single/single.pth"),
+                                                      dir.file("checkpoints/dist/dist.pth"),
+                                                      dir.file("checkpoints/dist/initial.pth"));
+  EXPECT_GT(w.update_norm, 1e-2);  // training moved the weights
   // Measured 1.4e-3 (the per-step losses and norms agree to 1e-7 relative); other samples or a
   // wrong averaging give differences of the order of the update itself.
-  EXPECT_LT(rel, 1e-2);
+  EXPECT_LT(w.relative, 1e-2);
   // At most a few AdamW steps of lr 2e-4 (measured 5.1e-4 for the baseline and 7.8e-4 for
   // ViT-S on an AVX2 host).
-  EXPECT_LT(max_diff, 5 * 2e-4);
+  EXPECT_LT(w.max_diff, 5 * 2e-4);
 }
 
 INSTANTIATE_TEST_SUITE_P(Variants, DistributedTrainVariants, ::testing::Values(false, true),

@@ -32,6 +32,7 @@
 #include "io/config.h"
 #include "models/defom_stereo.h"
 #include "models/weights.h"
+#include "process_test_util.h"
 #include "test_util.h"
 
 using namespace defom;
@@ -42,22 +43,12 @@ namespace {
 
 const std::string kTrainBinary = std::string(DEFOM_BINARY_DIR) + "/defom_train";
 
-// Starts defom_train with `args`, its output appended to `log`. Returns the child's pid.
+// Starts defom_train with `args` (one thread), its output appended to `log`. Returns the
+// child's pid.
 pid_t spawn_train(const std::vector<std::string>& args, const std::string& log) {
-  const pid_t pid = ::fork();
-  if (pid != 0) return pid;
-  const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
-  if (fd >= 0) {
-    ::dup2(fd, 1);
-    ::dup2(fd, 2);
-  }
-  ::setenv("OMP_NUM_THREADS", "1", 1);
-  std::vector<char*> argv;
-  argv.push_back(const_cast<char*>(kTrainBinary.c_str()));
-  for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-  argv.push_back(nullptr);
-  ::execv(kTrainBinary.c_str(), argv.data());
-  ::_exit(127);
+  std::vector<std::string> argv = {kTrainBinary};
+  argv.insert(argv.end(), args.begin(), args.end());
+  return defom::testing::start_process(argv, {"OMP_NUM_THREADS=1"}, {log, "", true});
 }
 
 // The temporary latest.pth of process `pid` in `dir`, or "" when there is none.
