@@ -25,7 +25,7 @@ int main(int argc, char** argv) {
   int threads = 0;
   bool train = false;
   int loader_batches = 0;
-  app.add_flag("--train", train, "time the training step (see above)");
+  auto* train_flag = app.add_flag("--train", train, "time the training step (see above)");
   app.add_option("--loader", loader_batches, "time N batches of the training data loader")
       ->check(CLI::PositiveNumber);
   app.add_option("--size", sizes, "HxW, repeatable (default 544x960; --train: 256x512)");
@@ -45,11 +45,16 @@ int main(int argc, char** argv) {
       "--ops", opts.top_ops,
       "after timing, profile one more forward (--train: step) and print the N slowest operators");
   app.add_flag("!--no-peak", opts.measure_peak, "skip the reference convolution measurement");
+  bool vs_direct = false;
+  app.add_flag("--vs-direct", vs_direct,
+               "--train: also time the direct NCHW fp32 step, its steps alternating with these, "
+               "and print the speed-up")
+      ->needs(train_flag);
   // The examples the docs tests parse (tests/apps/test_docs_commands.cpp).
   app.footer(
       "Examples:\n"
       "  defom_bench --size 544x960\n"
-      "  defom_bench --train --size 256x512 --batch 2 --set train.bn_mode=frozen");
+      "  defom_bench --train --size 256x512 --batch 2 --set model.winograd=true --vs-direct");
   CLI11_PARSE(app, argc, argv);
   try {
     auto cfg = defom::resolve_config(config_opts);
@@ -87,6 +92,7 @@ int main(int argc, char** argv) {
       t.bn_mode = cfg.train.bn_mode == "frozen" ? "frozen" : "train";
       t.measure_peak = opts.measure_peak;
       t.top_ops = opts.top_ops;
+      t.vs_direct = vs_direct;
       defom::tools::run_train_benchmark(cfg.model, t, std::cout);
       return 0;
     }

@@ -2,7 +2,9 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <iomanip>
+#include <memory>
 
 #include "data/datasets.h"
 #include "data/loader.h"
@@ -14,48 +16,97 @@
 
 namespace defom::tools {
 
+namespace {
+
+// One model with deterministic weights in training as the step benchmark runs it, its AdamW,
+// and one batch of random images with dense ground truth.
+struct StepBench {
+  models::DEFOMStereo model{nullptr};
+  std::unique_ptr<torch::optim::AdamW> opt;
+
+  StepBench(const ModelConfig& cfg, const TrainBenchOptions& opts, bool channels_last) {
+    torch::manual_seed(1234);
+    model = models::DEFOMStereo(cfg);
+    models::fill_deterministic(*model);
+    if (channels_last) model->to_channels_last();
+    model->train();
+    if (opts.bn_mode == "frozen") model->freeze_bn();
+    opt = train::make_adamw(model, 2e-4, 1e-5);
+  }
+};
+
+struct StepBatch {
+  torch::Tensor left, right, gt, valid;
+  explicit StepBatch(const TrainBenchOptions& o) {
+    left = torch::rand({o.batch, 3, o.height, o.width}) * 255;
+    right = torch::rand({o.batch, 3, o.height, o.width}) * 255;
+    gt = torch::rand({o.batch, 1, o.height, o.width}) * 64;
+    valid = torch::ones({o.batch, o.height, o.width});
+  }
+};
+
+// The seconds of one training step of `b` on `x`.
+double timed_step(StepBench& b, const StepBatch& x, const TrainBenchOptions& o,
+                  train::StepTimes* t) {
+  const double t0 = util::monotonic_seconds();
+  train::train_step(b.model, *b.opt, x.left, x.right, x.gt, x.valid, o.iters, o.scale_iters, 2e-4,
+                    1.0, {}, t);
+  return util::monotonic_seconds() - t0;
+}
+
+}  // namespace
+
+bool is_direct_fp32_nchw(const ModelConfig& cfg, const TrainBenchOptions& opts) {
+  return !opts.channels_last && cfg.precision == "fp32" && !cfg.winograd;
+}
+
 TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOptions& opts,
                                      std::ostream& log) {
   if (opts.bn_mode != "train" && opts.bn_mode != "frozen")
     throw std::invalid_argument("--train: bn_mode must be train or frozen, got " + opts.bn_mode);
   if (opts.repeats < 1) throw std::invalid_argument("--train: --repeats must be at least 1");
-  torch::manual_seed(1234);
-  models::DEFOMStereo model(cfg);
-  models::fill_deterministic(*model);
-  if (opts.channels_last) model->to_channels_last();
-  model->train();
-  if (opts.bn_mode == "frozen") model->freeze_bn();
-  auto opt = train::make_adamw(model, 2e-4, 1e-5);
-  const auto left = torch::rand({opts.batch, 3, opts.height, opts.width}) * 255;
-  const auto right = torch::rand({opts.batch, 3, opts.height, opts.width}) * 255;
-  const auto gt = torch::rand({opts.batch, 1, opts.height, opts.width}) * 64;
-  const auto valid = torch::ones({opts.batch, opts.height, opts.width});
+  StepBench bench(cfg, opts, opts.channels_last);
+  auto& model = bench.model;
+  const StepBatch batch(opts);
+  // --vs-direct: the same step with direct NCHW fp32 convolutions, its steps alternating with
+  // this one's so that both see the same machine (shared VMs drift from minute to minute).
+  ModelConfig direct_cfg = cfg;
+  direct_cfg.precision = "fp32";
+  direct_cfg.winograd = false;
+  const bool compare = opts.vs_direct && !is_direct_fp32_nchw(cfg, opts);
+  std::unique_ptr<StepBench> direct;
+  if (compare) direct = std::make_unique<StepBench>(direct_cfg, opts, /*channels_last=*/false);
   log << std::fixed << "training step: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
       << model->count_parameters(true) / 1e6 << "M trainable parameters; batch " << opts.batch
       << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("
       << opts.scale_iters << " scale updates); BatchNorm " << opts.bn_mode << "; "
       << (opts.channels_last ? "channels-last" : "NCHW") << "; " << cfg.precision
       << (cfg.winograd && !opts.channels_last ? " (Winograd 3x3 convolutions)" : "") << "; "
-      << torch::get_num_threads() << " threads\n";
-  auto step = [&](train::StepTimes* t) {
-    train::train_step(model, *opt, left, right, gt, valid, opts.iters, opts.scale_iters, 2e-4, 1.0,
-                      {}, t);
-  };
+      << torch::get_num_threads() << " threads"
+      << (compare ? "; alternating with the direct NCHW fp32 step" : "") << "\n";
   TrainBenchResult r;
   // The FLOPs of one train-mode forward (with autograd recording, as in the step).
-  r.forward_gflop = count_gflop(
-      [&] { model->forward(left, right, opts.iters, opts.scale_iters, /*test_mode=*/false); });
+  r.forward_gflop = count_gflop([&] {
+    model->forward(batch.left, batch.right, opts.iters, opts.scale_iters, /*test_mode=*/false);
+  });
   for (int i = 0; i < opts.warmup; ++i) {
-    const double t0 = util::monotonic_seconds();
-    step(nullptr);
     log << "warm-up step " << i + 1 << ": " << std::setprecision(2)
-        << util::monotonic_seconds() - t0 << " s\n"
-        << std::flush;
+        << timed_step(bench, batch, opts, nullptr) << " s";
+    if (compare) log << ", direct " << timed_step(*direct, batch, opts, nullptr) << " s";
+    log << "\n" << std::flush;
   }
   train::StepTimes times;
-  const double t0 = util::monotonic_seconds();
-  for (int i = 0; i < opts.repeats; ++i) step(&times);
-  r.seconds = (util::monotonic_seconds() - t0) / opts.repeats;
+  double total = 0, direct_total = 0, ratio_min = 1e30, ratio_max = 0;
+  for (int i = 0; i < opts.repeats; ++i) {
+    const double t = timed_step(bench, batch, opts, &times);
+    total += t;
+    if (!compare) continue;
+    const double d = timed_step(*direct, batch, opts, nullptr);
+    direct_total += d;
+    ratio_min = std::min(ratio_min, d / t);
+    ratio_max = std::max(ratio_max, d / t);
+  }
+  r.seconds = total / opts.repeats;
   r.forward = times.forward / opts.repeats;
   r.loss = times.loss / opts.repeats;
   r.backward = times.backward / opts.repeats;
@@ -75,8 +126,18 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
         << std::setw(9) << t << " s  " << std::setprecision(1) << std::setw(5)
         << 100.0 * t / r.seconds << " %\n";
   }
+  if (compare) {
+    r.direct_seconds = direct_total / opts.repeats;
+    log << "direct NCHW fp32 step of this run: " << std::setprecision(3) << r.direct_seconds
+        << " s per step (mean of " << opts.repeats << "); speed-up " << std::setprecision(2)
+        << r.direct_seconds / r.seconds << "x (per pair " << ratio_min << "-" << ratio_max
+        << "x)\n";
+  } else if (opts.vs_direct) {
+    log << "--vs-direct: this step is the direct NCHW fp32 one (speed-up 1.00x)\n";
+  }
   if (opts.top_ops > 0)
-    print_top_operators([&] { step(nullptr); }, opts.top_ops, "one profiled step", log);
+    print_top_operators([&] { timed_step(bench, batch, opts, nullptr); }, opts.top_ops,
+                        "one profiled step", log);
   if (opts.measure_peak) {
     auto [nchw, cl] = conv_peak_gflops();
     log << "practical peak, 3x3 conv 384->128 at 136x240: " << std::setprecision(0) << nchw

@@ -19,6 +19,9 @@ struct TrainBenchOptions {
   std::string bn_mode = "train";                 // train | frozen (train.bn_mode)
   bool measure_peak = true;                      // time the reference convolution too
   int top_ops = 0;  // > 0: profile one more step (forward and backward) and print its top ops
+  // Also time the same step with direct NCHW fp32 convolutions (no Winograd, no bf16), its steps
+  // alternating with this one's, and print the speed-up: a ratio measured in one run.
+  bool vs_direct = false;
 };
 
 struct TrainBenchResult {
@@ -26,7 +29,12 @@ struct TrainBenchResult {
   double forward = 0, loss = 0, backward = 0, optimizer = 0;
   double forward_gflop = 0;  // convolutions + matrix products of one train-mode forward
   double peak_rss_gib = 0;
+  double direct_seconds = 0;  // --vs-direct: mean direct NCHW fp32 step (0 when not measured)
 };
+
+// Whether the step of `cfg` and `opts` is the direct NCHW fp32 one (what --vs-direct compares
+// with).
+bool is_direct_fp32_nchw(const ModelConfig& cfg, const TrainBenchOptions& opts);
 
 // One model with deterministic weights (DINOv2 and its depth head frozen, as in training),
 // AdamW as the recipe; warm-up steps, then `repeats` timed steps. Prints a report to `log`.

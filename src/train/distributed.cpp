@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdlib>
+#include <iostream>
 #include <sstream>
 #include <thread>
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
@@ -210,12 +211,21 @@ Distributed::Distributed(const DistOptions& options) : opt_(options), impl_(new 
     if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME"); ifname && *ifname) {
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForInterface(ifname));
       endpoint_ = std::string("interface ") + ifname + " (GLOO_SOCKET_IFNAME)";
-    } else if (is_loopback(opt_.master_addr)) {
+    } else if (opt_.master_addr.rfind("127.", 0) == 0 || opt_.master_addr == "::1") {
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname("127.0.0.1"));
       endpoint_ = "127.0.0.1";
     } else if (const std::string local = local_address_towards(opt_.master_addr); !local.empty()) {
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname(local));
       endpoint_ = local + " (the address that routes to MASTER_ADDR " + opt_.master_addr + ")";
+      // A name that resolves to loopback here (Debian maps the hostname to 127.0.1.1) works
+      // while every rank is on this machine; ranks on others cannot reach it.
+      if (is_loopback(local) && opt_.local_world_size < opt_.world_size) {
+        endpoint_ +=
+            "; warning: a loopback address, which the ranks on other machines cannot "
+            "reach: set MASTER_ADDR to this machine's network address or "
+            "GLOO_SOCKET_IFNAME to its interface";
+        std::cerr << "rank " << opt_.rank << ": Gloo on " << endpoint_ << "\n";
+      }
     } else {
       go->devices.push_back(c10d::ProcessGroupGloo::createDefaultDevice());
       endpoint_ = "the hostname's address (no route to MASTER_ADDR " + opt_.master_addr + ")";

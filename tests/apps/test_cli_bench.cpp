@@ -96,6 +96,41 @@ TEST(CliBench, TrainingStepReportsItsPhases) {
   EXPECT_TRUE(Contains(r.out, "peak RSS: ")) << r.describe();
 }
 
+// --vs-direct: the same step with direct NCHW fp32 convolutions alternates with this one's in
+// the same process; the speed-up printed is the ratio of the two means printed.
+TEST(CliBench, TrainingStepAgainstTheDirectStepOfTheSameRun) {
+  const Args tiny =
+      baseline() + Args{"--train", "--size",    "32x64", "--batch",   "1",          "--warmup",
+                        "1",       "--repeats", "2",     "--no-peak", "--vs-direct"};
+  const auto runs = run_binaries(
+      {{"defom_bench", tiny + Args{"--channels-last"}}, {"defom_bench", tiny + Args{"--nchw"}}});
+  const ProcResult& r = runs[0];
+  ASSERT_EQ(r.exit_code, 0) << r.describe();
+  EXPECT_TRUE(Contains(r.out, "; channels-last; fp32; ")) << r.describe();
+  EXPECT_TRUE(Contains(r.out, "; alternating with the direct NCHW fp32 step\n")) << r.describe();
+  EXPECT_TRUE(std::regex_search(r.out, std::regex("warm-up step 1: [0-9.]+ s, direct [0-9.]+ s")))
+      << r.describe();
+  std::smatch own, direct;
+  ASSERT_TRUE(std::regex_search(r.out, own, std::regex("\n([0-9.]+) s per step \\(mean of 2\\)")))
+      << r.describe();
+  ASSERT_TRUE(std::regex_search(
+      r.out, direct,
+      std::regex("direct NCHW fp32 step of this run: ([0-9.]+) s per step \\(mean of 2\\); "
+                 "speed-up ([0-9.]+)x \\(per pair ([0-9.]+)-([0-9.]+)x\\)")))
+      << r.describe();
+  const double t = std::stod(own[1]), d = std::stod(direct[1]), ratio = std::stod(direct[2]);
+  ASSERT_GT(t, 0.0);
+  // The means are printed to 0.0005 s and the ratio to 0.005: their rounding bounds the gap.
+  EXPECT_NEAR(ratio, d / t, 0.005 + d / t * 0.0005 * (1 / t + 1 / d)) << r.describe();
+  EXPECT_LE(std::stod(direct[3]), std::stod(direct[4])) << r.describe();
+  // The direct step itself is not timed twice.
+  const ProcResult& n = runs[1];
+  ASSERT_EQ(n.exit_code, 0) << n.describe();
+  EXPECT_TRUE(Contains(n.out, "--vs-direct: this step is the direct NCHW fp32 one"))
+      << n.describe();
+  EXPECT_FALSE(Contains(n.out, "alternating")) << n.describe();
+}
+
 TEST(CliBench, LoaderTimesBatchesOfTheTrainingSet) {
   REQUIRE_SHARED_SET();
   const ProcResult r =
@@ -121,6 +156,7 @@ TEST(CliBench, RefusalsNameTheProblem) {
       {b, baseline() + Args{"--loader", "2", "--set", "data.roots.sceneflow=" + tmp.file("no")},
        "dataset root not found: " + tmp.file("no")},
       {b, baseline() + Args{"--sizes", "32x32"}, "--sizes"},
+      {b, baseline() + Args{"--vs-direct"}, "--vs-direct requires --train"},
   });
 }
 

@@ -34,10 +34,12 @@ inline int free_port() {
   return port;
 }
 
-// Runs body(rank, group) on two ranks: threads of this process joined by Gloo over loopback.
-// Returns each rank's error message ("" when it finished).
+// Runs body(rank, group) on two ranks: threads of this process joined by Gloo over loopback
+// (`adjust`, when given, changes the options first). Returns each rank's error message ("" when
+// it finished).
 inline std::vector<std::string> run_two_ranks(
-    const std::function<void(int, train::Distributed&)>& body) {
+    const std::function<void(int, train::Distributed&)>& body,
+    const std::function<void(train::DistOptions&)>& adjust = {}) {
   const int port = free_port();
   std::vector<std::string> errors(2);
   auto run = [&](int rank) {
@@ -47,6 +49,7 @@ inline std::vector<std::string> run_two_ranks(
       o.world_size = 2;
       o.master_port = port;
       o.timeout_s = 60;
+      if (adjust) adjust(o);
       train::Distributed d(o);
       body(rank, d);
       d.barrier();

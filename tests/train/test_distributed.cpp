@@ -185,6 +185,33 @@ TEST(Distributed, EnvironmentAndValidation) {
   for (const char* v : {"WORLD_SIZE", "RANK", "MASTER_ADDR", "MASTER_PORT"}) ::unsetenv(v);
 }
 
+// Where Gloo listens: MASTER_ADDR 127.0.0.1 means this machine; a name is resolved and the
+// address routing to it is used, with a warning when that is loopback while ranks are said to
+// run on other machines (LOCAL_WORLD_SIZE < WORLD_SIZE: Debian maps the hostname to 127.0.1.1).
+TEST(Distributed, GlooListensOnTheAddressThatRoutesToTheMaster) {
+  for (const bool several_machines : {false, true}) {
+    std::string endpoint[2];
+    const auto errors =
+        run_two_ranks([&](int rank, train::Distributed& d) { endpoint[rank] = d.endpoint(); },
+                      [&](train::DistOptions& o) {
+                        o.master_addr = "localhost";
+                        o.local_world_size = several_machines ? 1 : 2;
+                      });
+    ASSERT_EQ(errors[0], "");
+    ASSERT_EQ(errors[1], "");
+    for (const auto& e : endpoint) {
+      EXPECT_TRUE(Contains(e, "(the address that routes to MASTER_ADDR localhost)")) << e;
+      EXPECT_EQ(Contains(e, "warning: a loopback address"), several_machines) << e;
+    }
+  }
+  std::string endpoint;
+  ASSERT_EQ(run_two_ranks([&](int rank, train::Distributed& d) {
+              if (rank == 0) endpoint = d.endpoint();
+            })[0],
+            "");
+  EXPECT_EQ(endpoint, "127.0.0.1");
+}
+
 // ---- defom_train, two processes
 // ------------------------------------------------------------------
 
