@@ -197,6 +197,27 @@ inline size_t count_files(const std::string& dir) {
   return n;
 }
 
+// The per-step loss, gradient norm (after the all-reduce) and EPE of two runs of `steps` steps
+// on the global batch agree. Steps 1 and 2 differ only by the order of float sums (measured:
+// <= 9e-7 relative on an AVX-512 host, 4.0e-6 on an AVX2 host, whose oneDNN kernels round
+// differently). From step 3 on AdamW has turned gradient elements that are ~0 into lr-sized
+// steps of either sign, so the losses drift: 1.1e-5 relative at step 3 on the AVX-512 host, and
+// two single-process runs differ by 1e-4 at step 4.
+inline void expect_steps_agree(const std::string& jsonl_a, const std::string& jsonl_b,
+                               size_t steps) {
+  const auto a = read_jsonl(jsonl_a);
+  const auto b = read_jsonl(jsonl_b);
+  ASSERT_EQ(a.size(), steps) << jsonl_a;
+  ASSERT_EQ(b.size(), steps) << jsonl_b;
+  for (size_t k = 0; k < steps; ++k) {
+    const double tol = k < 2 ? 1e-5 : 1e-4;
+    for (const char* key : {"loss", "grad_norm", "epe"}) {
+      const double x = a[k].at(key), y = b[k].at(key);
+      EXPECT_NEAR(x, y, tol * std::abs(x)) << key << " at step " << k + 1;
+    }
+  }
+}
+
 // How far the weights of two runs from the same initial weights are apart: the largest element
 // difference, and the difference's norm relative to the update's (a's weights minus init).
 struct WeightsComparison {

@@ -252,22 +252,7 @@ TEST_P(DistributedTrainVariants, TwoRanksMatchOneProcessWithTheGlobalBatch) {
   EXPECT_TRUE(fs::exists(dir.file("runs/dist/train.jsonl")));
 
   // The per-step loss and gradient norm (after the all-reduce) of the global batch.
-  const auto steps_a = read_jsonl(dir.file("runs/single/train.jsonl"));
-  const auto steps_b = read_jsonl(dir.file("runs/dist/train.jsonl"));
-  // Steps 1 and 2 differ only by the order of float sums (measured: <= 9e-7 relative on an
-  // AVX-512 host, 4.0e-6 on an AVX2 host, whose oneDNN kernels round differently). From
-  // step 3 on AdamW has turned gradient elements that are ~0 into lr-sized steps of either sign
-  // (see the weights below), so the losses drift: 1.1e-5 relative at step 3 here, and two
-  // single-process runs differ by 1e-4 at step 4.
-  ASSERT_EQ(steps_a.size(), 3u);
-  ASSERT_EQ(steps_b.size(), 3u);
-  for (size_t k = 0; k < steps_a.size(); ++k) {
-    const double tol = k < 2 ? 1e-5 : 1e-4;
-    for (const char* key : {"loss", "grad_norm", "epe"}) {
-      const double x = steps_a[k].at(key), y = steps_b[k].at(key);
-      EXPECT_NEAR(x, y, tol * std::abs(x)) << key << " at step " << k + 1;
-    }
-  }
+  expect_steps_agree(dir.file("runs/single/train.jsonl"), dir.file("runs/dist/train.jsonl"), 3);
   // The weights. AdamW turns gradient elements that are ~0 into ~lr-sized steps of either sign,
   // so a few elements may differ by up to a step (a few lr): the update as a whole must agree.
   const tu::WeightsComparison w = tu::compare_weights(dir.file("checkpoints/single/single.pth"),

@@ -160,17 +160,7 @@ TEST_P(TwoHostsTrain, OneRankOnEachHostMatchesOneProcessWithTheGlobalBatch) {
 
   // The same agreement as on loopback (test_distributed.cpp): the per-step loss and gradient
   // norm to float summation order, the weights to a small part of the update.
-  const auto steps_a = read_jsonl(dir.file("runs/single/train.jsonl"));
-  const auto steps_b = read_jsonl(dir.file("runs/dist/train.jsonl"));
-  ASSERT_EQ(steps_a.size(), 3u);
-  ASSERT_EQ(steps_b.size(), 3u);
-  for (size_t k = 0; k < steps_a.size(); ++k) {
-    const double tol = k < 2 ? 1e-5 : 1e-4;
-    for (const char* key : {"loss", "grad_norm", "epe"}) {
-      const double x = steps_a[k].at(key), y = steps_b[k].at(key);
-      EXPECT_NEAR(x, y, tol * std::abs(x)) << key << " at step " << k + 1;
-    }
-  }
+  expect_steps_agree(dir.file("runs/single/train.jsonl"), dir.file("runs/dist/train.jsonl"), 3);
   const WeightsComparison w = compare_weights(dir.file("checkpoints/single/single.pth"),
                                               dir.file("checkpoints/dist/dist.pth"),
                                               dir.file("checkpoints/dist/initial.pth"));
