@@ -1,6 +1,7 @@
-// The configuration's one table of keys (fields()): a new field needs one line there (and its
-// checks in io/config_validate.cpp); parsing, printing, equality and the "did you mean"
-// suggestions all walk it. Also the YAML printer (to_yaml).
+// The configuration's one table of keys (fields()): a new field needs one line there, with its
+// description (and its checks in io/config_validate.cpp); parsing, printing, equality, the key
+// reference (config_keys_markdown) and the "did you mean" suggestions all walk it. Also the
+// YAML printer (to_yaml).
 #include "io/config_schema.h"
 
 #include <algorithm>
