@@ -3,6 +3,7 @@
 #include <torch/torch.h>
 
 #include <CLI/CLI.hpp>
+#include <filesystem>
 #include <iostream>
 
 #include "eval/dav2_affine.h"
@@ -129,14 +130,14 @@ int main(int argc, char** argv) {
       wopts.overrides = config_opts.overrides;
       wopts.overrides.insert(wopts.overrides.end(), config_opts.flag_overrides.begin(),
                              config_opts.flag_overrides.end());
-      if (config_opts.print_keys || config_opts.print_config) {  // each variant's config
-        if (config_opts.print_keys) std::cout << defom::config_keys_markdown();
-        if (config_opts.print_config)
-          for (const auto& file : defom::eval::list_variant_configs(sweep_dir))
-            std::cout << "# variant " << file << "\n"
-                      << defom::to_yaml(defom::load_config({file}, wopts.overrides)) << "\n";
-        return 0;
-      }
+      const auto variant_configs = [&] {
+        std::vector<std::pair<std::string, defom::Config>> out;
+        for (const auto& file : defom::eval::list_variant_configs(sweep_dir))
+          out.emplace_back(std::filesystem::path(file).stem().string(),
+                           defom::load_config({file}, wopts.overrides));
+        return out;
+      };
+      if (defom::maybe_print_variant_configs(config_opts, variant_configs, std::cout)) return 0;
       wopts.ckpt_dir = ckpt_dir;
       wopts.fill_deterministic = popts.fill_deterministic;
       wopts.strict = popts.strict;

@@ -66,15 +66,12 @@ int main(int argc, char** argv) {
     if (seed >= 0) opts.overrides.push_back("train.seed=" + std::to_string(seed));
     for (const auto& g : grid) opts.grid.push_back(defom::train::parse_grid_axis(g));
     opts.evaluate.stop_on_error = on_error == "stop";
-    if (config_opts.print_keys) {
-      std::cout << defom::config_keys_markdown();
-      if (!config_opts.print_config) return 0;
-    }
-    if (config_opts.print_config) {
-      for (const auto& v : defom::train::list_variants(opts))
-        std::cout << "# variant " << v.name << "\n" << defom::to_yaml(v.config) << "\n";
-      return 0;
-    }
+    const auto variant_configs = [&] {
+      std::vector<std::pair<std::string, defom::Config>> out;
+      for (const auto& v : defom::train::list_variants(opts)) out.emplace_back(v.name, v.config);
+      return out;
+    };
+    if (defom::maybe_print_variant_configs(config_opts, variant_configs, std::cout)) return 0;
     if (table_only) {
       const auto doc = defom::train::write_training_sweep_table(opts);
       std::cout << doc["table"].get<std::string>();

@@ -10,6 +10,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <chrono>
 #include <string>
 #include <thread>
@@ -91,7 +92,7 @@ inline int wait_process(pid_t pid, double guard_s) {
   while (true) {
     const pid_t w = ::waitpid(pid, &status, WNOHANG);
     if (w == pid) return exit_status(status);
-    if (w < 0) return -2;  // not our child, or already reaped
+    if (w < 0 && errno != EINTR) return -2;  // not our child, or already reaped
     if (std::chrono::steady_clock::now() > deadline) {
       ::kill(pid, SIGKILL);
       ::waitpid(pid, &status, 0);

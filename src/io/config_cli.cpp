@@ -129,6 +129,19 @@ Config resolve_config(const ConfigOptions& opts) {
   return load_config(opts.config_files, overrides);
 }
 
+bool maybe_print_variant_configs(
+    const ConfigOptions& opts,
+    const std::function<std::vector<std::pair<std::string, Config>>()>& variants,
+    std::ostream& out) {
+  if (!opts.print_keys && !opts.print_config) return false;
+  if (opts.print_keys) out << config_keys_markdown();
+  if (opts.print_config)
+    for (const auto& [name, cfg] : variants())
+      out << "# variant " << name << "\n" << to_yaml(cfg) << "\n";
+  out.flush();
+  return true;
+}
+
 bool maybe_print_config(const ConfigOptions& opts, const Config& cfg, std::ostream& out) {
   if (!opts.print_keys && !opts.print_config) return false;
   if (opts.print_keys) out << config_keys_markdown();

@@ -6,8 +6,10 @@
 // and resolves them with resolve_config(). Torch-free.
 #pragma once
 
+#include <functional>
 #include <iosfwd>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "io/config.h"
@@ -56,5 +58,13 @@ Config resolve_config(const ConfigOptions& opts);
 // to_yaml(cfg) (--print-config) to out and returns true (the caller then exits with status 0);
 // otherwise returns false and prints nothing.
 bool maybe_print_config(const ConfigOptions& opts, const Config& cfg, std::ostream& out);
+
+// The same for a run of several configurations (a sweep's variants): --print-keys prints the
+// table once, --print-config each configuration after a line "# variant <name>". `variants` is
+// only called when --print-config was given.
+bool maybe_print_variant_configs(
+    const ConfigOptions& opts,
+    const std::function<std::vector<std::pair<std::string, Config>>()>& variants,
+    std::ostream& out);
 
 }  // namespace defom

@@ -18,8 +18,8 @@ namespace defom::tools {
 
 namespace {
 
-// One model with deterministic weights in training as the step benchmark runs it, its AdamW,
-// and one batch of random images with dense ground truth.
+// One model with deterministic weights in training as the step benchmark runs it, and its
+// AdamW.
 struct StepBench {
   models::DEFOMStereo model{nullptr};
   std::unique_ptr<torch::optim::AdamW> opt;
@@ -35,6 +35,7 @@ struct StepBench {
   }
 };
 
+// One batch of random images with dense ground truth.
 struct StepBatch {
   torch::Tensor left, right, gt, valid;
   explicit StepBatch(const TrainBenchOptions& o) {
@@ -54,11 +55,13 @@ double timed_step(StepBench& b, const StepBatch& x, const TrainBenchOptions& o,
   return util::monotonic_seconds() - t0;
 }
 
-}  // namespace
-
+// Whether the step of `cfg` and `opts` is the direct NCHW fp32 one (what --vs-direct compares
+// with).
 bool is_direct_fp32_nchw(const ModelConfig& cfg, const TrainBenchOptions& opts) {
   return !opts.channels_last && cfg.precision == "fp32" && !cfg.winograd;
 }
+
+}  // namespace
 
 TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOptions& opts,
                                      std::ostream& log) {
@@ -70,12 +73,14 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
   const StepBatch batch(opts);
   // --vs-direct: the same step with direct NCHW fp32 convolutions, its steps alternating with
   // this one's so that both see the same machine (shared VMs drift from minute to minute).
-  ModelConfig direct_cfg = cfg;
-  direct_cfg.precision = "fp32";
-  direct_cfg.winograd = false;
   const bool compare = opts.vs_direct && !is_direct_fp32_nchw(cfg, opts);
   std::unique_ptr<StepBench> direct;
-  if (compare) direct = std::make_unique<StepBench>(direct_cfg, opts, /*channels_last=*/false);
+  if (compare) {
+    ModelConfig direct_cfg = cfg;
+    direct_cfg.precision = "fp32";
+    direct_cfg.winograd = false;
+    direct = std::make_unique<StepBench>(direct_cfg, opts, /*channels_last=*/false);
+  }
   log << std::fixed << "training step: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
       << model->count_parameters(true) / 1e6 << "M trainable parameters; batch " << opts.batch
       << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("

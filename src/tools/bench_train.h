@@ -32,10 +32,6 @@ struct TrainBenchResult {
   double direct_seconds = 0;  // --vs-direct: mean direct NCHW fp32 step (0 when not measured)
 };
 
-// Whether the step of `cfg` and `opts` is the direct NCHW fp32 one (what --vs-direct compares
-// with).
-bool is_direct_fp32_nchw(const ModelConfig& cfg, const TrainBenchOptions& opts);
-
 // One model with deterministic weights (DINOv2 and its depth head frozen, as in training),
 // AdamW as the recipe; warm-up steps, then `repeats` timed steps. Prints a report to `log`.
 TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOptions& opts,

@@ -46,8 +46,9 @@ int env_int(const char* name, int fallback) {
   return static_cast<int>(x);
 }
 
-bool is_loopback(const std::string& addr) {
-  return addr == "localhost" || addr.rfind("127.", 0) == 0 || addr == "::1";
+// A loopback IP address (127.x or ::1); a name such as localhost is resolved first.
+bool is_loopback_address(const std::string& addr) {
+  return addr.rfind("127.", 0) == 0 || addr == "::1";
 }
 
 // The local address the kernel would send from to reach `host` (a UDP socket connected to it:
@@ -211,7 +212,7 @@ Distributed::Distributed(const DistOptions& options) : opt_(options), impl_(new 
     if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME"); ifname && *ifname) {
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForInterface(ifname));
       endpoint_ = std::string("interface ") + ifname + " (GLOO_SOCKET_IFNAME)";
-    } else if (opt_.master_addr.rfind("127.", 0) == 0 || opt_.master_addr == "::1") {
+    } else if (is_loopback_address(opt_.master_addr)) {
       go->devices.push_back(c10d::ProcessGroupGloo::createDeviceForHostname("127.0.0.1"));
       endpoint_ = "127.0.0.1";
     } else if (const std::string local = local_address_towards(opt_.master_addr); !local.empty()) {
@@ -219,7 +220,7 @@ Distributed::Distributed(const DistOptions& options) : opt_(options), impl_(new 
       endpoint_ = local + " (the address that routes to MASTER_ADDR " + opt_.master_addr + ")";
       // A name that resolves to loopback here (Debian maps the hostname to 127.0.1.1) works
       // while every rank is on this machine; ranks on others cannot reach it.
-      if (is_loopback(local) && opt_.local_world_size < opt_.world_size) {
+      if (is_loopback_address(local) && opt_.local_world_size < opt_.world_size) {
         endpoint_ +=
             "; warning: a loopback address, which the ranks on other machines cannot "
             "reach: set MASTER_ADDR to this machine's network address or "

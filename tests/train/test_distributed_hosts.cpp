@@ -96,7 +96,7 @@ class TwoHosts {
   TwoHosts(const TwoHosts&) = delete;
   TwoHosts& operator=(const TwoHosts&) = delete;
 
-  // `command` run on host k (inside its namespace), with `env` added.
+  // The argument vector that runs `command` on host k (inside its namespace).
   std::vector<std::string> on_host(int k, const std::vector<std::string>& command) const {
     std::vector<std::string> argv = {ip_binary(), "netns", "exec", ns[k]};
     argv.insert(argv.end(), command.begin(), command.end());
