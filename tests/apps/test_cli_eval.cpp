@@ -255,6 +255,28 @@ TEST(CliEval, RefusalsNameTheProblem) {
   });
 }
 
+// --sweep with --print-config prints each variant's resolved configuration (its own file with
+// --set applied) under its name, and evaluates nothing.
+TEST(CliEval, SweepPrintConfigShowsEachVariantAndRunsNothing) {
+  TempDir tmp("cli_eval_sweep_print");
+  const std::string variants = tmp.file("variants");
+  tmp.write("variants/a_two.yaml", defom::testing::tiny_model_yaml());
+  tmp.write("variants/b_one.yaml", "include: a_two.yaml\neval:\n  valid_iters: 1\n");
+  const std::string json = tmp.file("sweep.json");
+  const ProcResult r = run_binary(
+      "defom_eval", {"--sweep", variants, "--fill-deterministic", "--set", "eval.scale_iters=0",
+                     "--set", "data.datasets_root=/nowhere", "--json", json, "--print-config"});
+  ASSERT_EQ(r.exit_code, 0) << r.describe();
+  const size_t a = r.out.find("# variant a_two\n"), b = r.out.find("# variant b_one\n");
+  ASSERT_NE(a, std::string::npos) << r.describe();
+  ASSERT_NE(b, std::string::npos) << r.describe();
+  ASSERT_LT(a, b) << r.describe();
+  EXPECT_TRUE(Contains(r.out.substr(a, b - a), "valid_iters: 2")) << r.describe();
+  EXPECT_TRUE(Contains(r.out.substr(b), "valid_iters: 1")) << r.describe();
+  EXPECT_TRUE(Contains(r.out.substr(b), "datasets_root: /nowhere")) << r.describe();
+  EXPECT_FALSE(exists(json)) << "--print-config evaluated the sweep";
+}
+
 TEST(CliEval, PrintConfigAndHelp) {
   REQUIRE_SHARED_SET();
   const auto runs = defom::testing::run_binaries(

@@ -181,6 +181,31 @@ TEST(CliSynth, ListLayoutHoldsTheSameScenesAsTheSceneFlowTree) {
   EXPECT_TRUE(Contains(r.out, "layout \"list\", asked \"sceneflow\"")) << r.describe();
 }
 
+// --dry-run checks the options as a real run does and prints the counts of each part, writing
+// nothing (the docs tests run every documented defom_synth command with it).
+TEST(CliSynth, DryRunPrintsTheCountsAndWritesNothing) {
+  TempDir tmp("cli_synth_dry");
+  const std::string out = tmp.file("out");
+  auto args = [&](const std::string& train) {
+    return std::vector<std::string>{"--out",      out,  "--train",     train,
+                                    "--test",     "1",  "--size",      "32x48",
+                                    "--max-disp", "12", "--no-photos", "--dry-run"};
+  };
+  const auto runs =
+      defom::testing::run_binaries({{"defom_synth", args("30")}, {"defom_synth", args("2")}});
+  const ProcResult& r = runs[0];
+  ASSERT_EQ(r.exit_code, 0) << r.describe();
+  // 30 training pairs: 10 % each (at least 1) Monkaa and Driving, the rest FlyingThings3D.
+  EXPECT_EQ(r.out,
+            "defom_synth: would write 30 training pairs (24 FlyingThings3D TRAIN, 3 Monkaa, 3 "
+            "Driving) and 1 TEST pairs of 32x48 to " +
+                out + " (sceneflow layout)\n")
+      << r.describe();
+  EXPECT_EQ(runs[1].exit_code, 1) << runs[1].describe();
+  EXPECT_TRUE(Contains(runs[1].err, "train must be 0 or at least 3")) << runs[1].describe();
+  EXPECT_FALSE(exists(out));
+}
+
 TEST(CliSynth, BadOptionsAreNamedAndWriteNothing) {
   TempDir tmp("cli_synth_bad");
   const std::string out = tmp.file("out");
