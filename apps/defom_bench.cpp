@@ -11,6 +11,7 @@
 #include "models/runtime.h"
 #include "tools/bench.h"
 #include "tools/bench_train.h"
+#include "train/step.h"
 
 int main(int argc, char** argv) {
   CLI::App app{
@@ -81,15 +82,19 @@ int main(int argc, char** argv) {
       defom::tools::TrainBenchOptions t;
       if (!sizes.empty()) std::tie(t.height, t.width) = opts.sizes.front();
       if (app.count("--batch")) t.batch = opts.batch;
-      // --iters / --scale-iters count here as the training iterations.
-      t.iters = app.count("--iters") ? cfg.eval.valid_iters : cfg.train.train_iters;
-      t.scale_iters = app.count("--scale-iters") ? cfg.eval.scale_iters : cfg.train.scale_iters;
+      if (app.count("--iters") || app.count("--scale-iters"))
+        throw std::invalid_argument(
+            "--iters and --scale-iters set the test-mode iterations (eval.valid_iters, "
+            "eval.scale_iters); the training step runs train.train_iters and train.scale_iters: "
+            "use --set train.train_iters=N --set train.scale_iters=M");
+      t.iters = cfg.train.train_iters;
+      t.scale_iters = cfg.train.scale_iters;
       t.warmup = opts.warmup;
       t.repeats = opts.repeats;
       t.channels_last = app.count("--nchw") || app.count("--channels-last")
                             ? opts.channels_last
                             : defom::models::use_channels_last(cfg.train.channels_last);
-      t.bn_mode = cfg.train.bn_mode == "frozen" ? "frozen" : "train";
+      t.bn_frozen = defom::train::batch_norm_frozen_at(cfg.train, 0);  // a run's first step
       t.measure_peak = opts.measure_peak;
       t.top_ops = opts.top_ops;
       t.vs_direct = vs_direct;

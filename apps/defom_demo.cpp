@@ -67,9 +67,7 @@ int main(int argc, char** argv) {
       const std::string name = i < names.size() ? names[i] : fs::path(ckpts[i]).stem().string();
       defom::infer::PredictorOptions popts;
       popts.ckpt = ckpts[i];
-      popts.iters = cfg.eval.valid_iters;
-      popts.scale_iters = cfg.eval.scale_iters;
-      defom::infer::Predictor predictor(cfg.model, popts);
+      defom::infer::Predictor predictor(cfg, popts);
       defom::tools::DemoRow row;
       row.name = name;
       if (synth) {

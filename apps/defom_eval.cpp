@@ -24,24 +24,17 @@ int main(int argc, char** argv) {
   defom::infer::PredictorOptions popts;
   defom::eval::EvalRunOptions ropts;
   defom::eval::SubmitRunOptions sopts;
-  std::vector<std::string> datasets, sweep_tables;
-  std::string res, root, on_error = "stop", sweep_dir, ckpt_dir, table_out;
-  int threads = 0, valid_iters = -1, scale_iters = -1;
+  std::vector<std::string> sweep_tables;
+  std::string sweep_dir, ckpt_dir, table_out;
+  int threads = 0;
   bool submit = false, dav2_affine = false;
-  app.add_option("--dataset", datasets,
-                 "things | kitti12 | kitti15 | middlebury | eth3d | custom:<name> of data.custom "
-                 "(repeatable; default eval.datasets)")
-      ->delimiter(',');
-  app.add_option("--res", res,
-                 "Middlebury resolution: full | half | quarter (default eval.middlebury_res)");
+  defom::add_evaluation_options(app, config_opts);
+  defom::add_iteration_options(app, config_opts);
+  defom::refuse_renamed_option(app, "--valid-iters", "--iters", "eval.valid_iters");
   app.add_option("--ckpt", popts.ckpt, "DEFOM-Stereo checkpoint (.pth)");
   app.add_flag("--fill-deterministic", popts.fill_deterministic,
                "deterministic weights of ../shared/golden/FILL.md");
   app.add_flag("!--no-strict", popts.strict, "allow missing/unexpected checkpoint keys");
-  app.add_option("--root", root, "datasets root folder (sets data.datasets_root)");
-  app.add_option("--valid-iters", valid_iters, "iterations (default eval.valid_iters)");
-  app.add_option("--scale-iters", scale_iters,
-                 "scale-update iterations (default eval.scale_iters)");
   app.add_option("--save-dir", ropts.evaluate.save_dir,
                  "write colourised disparity, error map and PFM per image, and metric depth where "
                  "the sample has a calibration file (--dav2-affine: the raw and the aligned "
@@ -49,8 +42,6 @@ int main(int argc, char** argv) {
   app.add_option("--json", ropts.json_out, "write all numbers to this JSON file");
   app.add_flag("--indetail", ropts.evaluate.indetail,
                "Middlebury: occluded / non-occluded / textureless regions");
-  app.add_option("--on-error", on_error, "a sample that cannot be read: stop | skip")
-      ->check(CLI::IsMember({"stop", "skip"}));
   app.add_option("--limit", ropts.evaluate.limit,
                  "evaluate only the first N images of each dataset");
   app.add_option("--threads", threads, "intra-op threads (default: all cores)");
@@ -110,9 +101,7 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   try {
     defom::models::configure_runtime(threads);
-    if (!root.empty()) config_opts.overrides.push_back("data.datasets_root=" + root);
     ropts.evaluate.log = &std::cout;
-    ropts.evaluate.stop_on_error = on_error == "stop";
 
     if (!sweep_tables.empty()) {
       defom::eval::write_sweep_table(sweep_tables, table_out, std::cout);
@@ -141,10 +130,6 @@ int main(int argc, char** argv) {
       wopts.ckpt_dir = ckpt_dir;
       wopts.fill_deterministic = popts.fill_deterministic;
       wopts.strict = popts.strict;
-      wopts.datasets = datasets;
-      if (!res.empty()) wopts.res = defom::eval::parse_middlebury_res(res);
-      wopts.valid_iters = valid_iters;
-      wopts.scale_iters = scale_iters;
       wopts.time_forward = ropts.time_forward;
       wopts.time_warmup = ropts.time_warmup;
       wopts.evaluate = ropts.evaluate;
@@ -158,9 +143,6 @@ int main(int argc, char** argv) {
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
     if (const auto w = defom::models::precision_warning(cfg.model.precision); !w.empty())
       std::cerr << w << "\n";
-    const std::string mres =
-        defom::eval::parse_middlebury_res(res.empty() ? cfg.eval.middlebury_res : res);
-    const auto names = datasets.empty() ? cfg.eval.datasets : datasets;
 
     if (dav2_affine) {
       defom::eval::Dav2Options dopts;
@@ -168,33 +150,23 @@ int main(int argc, char** argv) {
       dopts.fill_deterministic = popts.fill_deterministic;
       dopts.strict = popts.strict;
       defom::eval::Dav2RunOptions dr;
-      dr.datasets = names;
-      dr.res = mres;
       dr.json_out = ropts.json_out;
       dr.save_dir = ropts.evaluate.save_dir;
       dr.log = &std::cout;
-      dr.stop_on_error = ropts.evaluate.stop_on_error;
       dr.limit = ropts.evaluate.limit;
       defom::eval::Dav2DepthPredictor predictor(cfg.model, dopts);
       defom::eval::run_dav2_affine(predictor, cfg, dr, std::cout);
       return 0;
     }
 
-    popts.iters = valid_iters >= 0 ? valid_iters : cfg.eval.valid_iters;
-    popts.scale_iters = scale_iters >= 0 ? scale_iters : cfg.eval.scale_iters;
-    defom::infer::Predictor predictor(cfg.model, popts);
+    defom::infer::Predictor predictor(cfg, popts);
     if (submit) {
-      sopts.datasets = names;
-      sopts.res = mres;
       sopts.json_out = ropts.json_out;
-      sopts.stop_on_error = ropts.evaluate.stop_on_error;
       sopts.limit = ropts.evaluate.limit;
       sopts.warmup = ropts.time_warmup;
       defom::eval::run_submission(predictor, cfg, sopts, std::cout);
       return 0;
     }
-    ropts.datasets = names;
-    ropts.res = mres;
     defom::eval::run_evaluation(predictor, cfg, ropts, std::cout);
   } catch (const std::exception& e) {
     std::cerr << "defom_eval: error: " << e.what() << "\n";

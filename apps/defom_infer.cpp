@@ -70,19 +70,17 @@ int main(int argc, char** argv) {
   try {
     auto cfg = defom::resolve_config(config_opts);
     if (defom::maybe_print_config(config_opts, cfg, std::cout)) return 0;
-    popts.iters = cfg.eval.valid_iters;
-    popts.scale_iters = cfg.eval.scale_iters;
     if (left.empty() || right.empty())
       throw std::invalid_argument("--left and --right are required");
     defom::models::configure_runtime(threads, cfg.model.precision);
     iopts.write_png = !no_png;
     iopts.camera = cfg.camera;
     auto pairs = defom::infer::expand_pairs(left, right);
-    defom::infer::Predictor predictor(cfg.model, popts);
+    defom::infer::Predictor predictor(cfg, popts);
     std::cerr << "defom_infer: " << cfg.model.dinov2_encoder << " model, "
               << predictor.model()->count_parameters(true) / 1e6 << "M trainable parameters, "
-              << pairs.size() << " pair(s), " << popts.iters << " iterations (" << popts.scale_iters
-              << " scale updates)\n";
+              << pairs.size() << " pair(s), " << predictor.iters() << " iterations ("
+              << predictor.scale_iters() << " scale updates)\n";
     defom::infer::run_inference(predictor, pairs, iopts, std::cerr);
   } catch (const std::exception& e) {
     std::cerr << "defom_infer: error: " << e.what() << "\n";

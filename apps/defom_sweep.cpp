@@ -25,7 +25,6 @@ int main(int argc, char** argv) {
   int64_t steps = 0;
   int seed = -1, threads = 0;
   bool table_only = false;
-  std::string on_error = "stop";
   app.add_option("--configs", opts.config_dir,
                  "folder of variant configs (*.yaml, e.g. configs/ablation): one variant each");
   app.add_option("--grid", grid,
@@ -36,12 +35,8 @@ int main(int argc, char** argv) {
   app.add_option("--steps", steps, "training steps of every variant (train.num_steps)")
       ->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of every variant (train.seed)");
-  app.add_option("--dataset", opts.datasets,
-                 "evaluation dataset (repeatable; default each variant's eval.datasets)");
-  app.add_option("--res", opts.res, "Middlebury resolution full|half|quarter (F|H|Q)");
+  defom::add_evaluation_options(app, config_opts);
   app.add_option("--limit", opts.evaluate.limit, "evaluate the first N images of each dataset");
-  app.add_option("--on-error", on_error, "a bad evaluation sample: stop (default) or skip")
-      ->check(CLI::IsMember({"stop", "skip"}));
   app.add_flag("--time-960x540", opts.time_forward, "also time one 960x540 forward per variant");
   app.add_option("--rank", opts.rank, "this process's share: variants k with k % world == rank");
   app.add_option("--world", opts.world, "number of processes sharing the sweep (default 1)");
@@ -62,10 +57,11 @@ int main(int argc, char** argv) {
   try {
     opts.base_configs = config_opts.config_files;
     opts.overrides = config_opts.overrides;
+    opts.overrides.insert(opts.overrides.end(), config_opts.flag_overrides.begin(),
+                          config_opts.flag_overrides.end());
     if (steps > 0) opts.overrides.push_back("train.num_steps=" + std::to_string(steps));
     if (seed >= 0) opts.overrides.push_back("train.seed=" + std::to_string(seed));
     for (const auto& g : grid) opts.grid.push_back(defom::train::parse_grid_axis(g));
-    opts.evaluate.stop_on_error = on_error == "stop";
     const auto variant_configs = [&] {
       std::vector<std::pair<std::string, defom::Config>> out;
       for (const auto& v : defom::train::list_variants(opts)) out.emplace_back(v.name, v.config);

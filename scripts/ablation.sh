@@ -16,7 +16,7 @@
 #   --json FILE           every variant's numbers (rewritten after each variant)
 #   --time-960x540        also time one 960x540 forward per variant (slow on CPU)
 # Any other flag goes to defom_eval unchanged (e.g. --root DIR, --res full, --limit 10,
-# --valid-iters 8, --set data.roots.kitti15=/data/KITTI15, --threads 2).
+# --iters 8, --set data.roots.kitti15=/data/KITTI15, --threads 2).
 # The binary: $DEFOM_EVAL if set, else build/defom_eval beside this script's checkout.
 set -euo pipefail
 

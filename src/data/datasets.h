@@ -94,8 +94,8 @@ struct DatasetOptions {
   // Scene Flow and Sintel render pass: "clean", "final", or "" = both (the reference's training:
   // all clean samples, then all final ones). "things" always uses "final" unless set.
   std::string pass;
-  // Resolution used for the name "middlebury": F, H or Q.
-  std::string middlebury_res = "H";
+  // Resolution used for the name "middlebury" (eval.middlebury_res).
+  MiddleburyRes middlebury_res = MiddleburyRes::H;
   // "things": the reference's 400-image validation subset of FlyingThings3D TEST (else all).
   bool things_subset = true;
   // Receives warnings (e.g. MiddEval3/official_train.txt missing); null = print to std::cerr.
@@ -234,7 +234,7 @@ std::unique_ptr<StereoDataset> make_dataset(const std::string& name, const DataC
                                             const DatasetOptions& opts = {});
 // make_dataset with evaluation = true, split Train (the evaluation sets are training splits).
 std::unique_ptr<StereoDataset> make_eval_dataset(const std::string& name, const DataConfig& data,
-                                                 const std::string& middlebury_res = "H");
+                                                 MiddleburyRes middlebury_res = MiddleburyRes::H);
 
 // The reference's fetch_dataset: the concatenation, in order, of each named dataset repeated
 // folds[k] times (folds may be a single entry for all). "sceneflow" counts as the reference's

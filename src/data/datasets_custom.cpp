@@ -40,7 +40,7 @@ std::vector<std::string> glob_pattern(const std::string& pattern) {
 
 std::vector<SampleFiles> list_file_samples(const std::string& name, const CustomDatasetConfig& cfg,
                                            DispEncoding enc) {
-  if (!detail::is_file(cfg.list)) fail(name, "list file not found: " + cfg.list);
+  if (!io::file_exists(cfg.list)) fail(name, "list file not found: " + cfg.list);
   std::ifstream in(cfg.list);
   if (!in) fail(name, "cannot open list file " + cfg.list);
   const std::string base = detail::parent_of(cfg.list);
@@ -68,7 +68,7 @@ std::vector<SampleFiles> list_file_samples(const std::string& name, const Custom
     static const char* what[] = {"left image", "right image", "disparity", "mask"};
     for (size_t k = 0; k < f.size(); ++k) {
       f[k] = resolve(base, f[k]);
-      if (!detail::is_file(f[k]))
+      if (!io::file_exists(f[k]))
         fail(name, at + "no such file: " + f[k] + " (the " + what[k] + ")");
     }
     SampleFiles s;

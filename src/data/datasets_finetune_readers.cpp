@@ -66,7 +66,7 @@ std::unique_ptr<StereoDataset> make_falling_things(const std::string& root) {
     l.require("ground truth", left, s.disp);
     l.require("camera settings", left, s.meta);
     const std::string dr = replace_suffix(left, ".left.jpg", ".right.depth.png");
-    if (is_file(dr)) s.disp_right = dr;
+    if (io::file_exists(dr)) s.disp_right = dr;
     s.encoding = DispEncoding::FallingThingsDepth;
     l.add(std::move(s));
   }
@@ -88,7 +88,7 @@ std::unique_ptr<StereoDataset> make_tartan_air(const std::string& root) {
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
     const std::string dr = join(join(seq, "depth_right"), frame + "_right_depth.npy");
-    if (is_file(dr)) s.disp_right = dr;
+    if (io::file_exists(dr)) s.disp_right = dr;
     s.encoding = DispEncoding::TartanAirNpy;
     l.add(std::move(s));
   }
@@ -107,7 +107,7 @@ std::unique_ptr<StereoDataset> make_carla_highres(const std::string& root) {
     s.disp = join(dir, "disp0GT.pfm");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
-    if (is_file(join(dir, "disp1GT.pfm"))) s.disp_right = join(dir, "disp1GT.pfm");
+    if (io::file_exists(join(dir, "disp1GT.pfm"))) s.disp_right = join(dir, "disp1GT.pfm");
     s.encoding = DispEncoding::Pfm;
     l.add(std::move(s));
   }
@@ -148,7 +148,7 @@ std::unique_ptr<StereoDataset> make_crestereo(const std::string& root) {
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
     const std::string dr = replace_suffix(left, "_left.jpg", "_right.disp.png");
-    if (is_file(dr)) s.disp_right = dr;
+    if (io::file_exists(dr)) s.disp_right = dr;
     s.encoding = DispEncoding::Png16CREStereo;
     l.add(std::move(s));
   }
@@ -168,7 +168,7 @@ std::unique_ptr<StereoDataset> make_instereo2k(const std::string& root, Split sp
     s.disp = join(dir, "left_disp.png");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
-    if (is_file(join(dir, "right_disp.png"))) s.disp_right = join(dir, "right_disp.png");
+    if (io::file_exists(join(dir, "right_disp.png"))) s.disp_right = join(dir, "right_disp.png");
     s.encoding = DispEncoding::Png16InStereo;
     l.add(std::move(s));
   }
@@ -198,7 +198,7 @@ std::unique_ptr<StereoDataset> make_booster(const std::string& root, Split split
           s.left = left;
           s.right = right;
           s.disp = disp;
-          if (is_file(disp_right)) s.disp_right = disp_right;
+          if (io::file_exists(disp_right)) s.disp_right = disp_right;
           s.encoding = DispEncoding::BoosterNpy;
           l.add(std::move(s));
         }
@@ -238,9 +238,10 @@ std::unique_ptr<StereoDataset> make_3dkenburns(const std::string& root) {
     l.require("right image", left, s.right);
     const std::string depth_dir = dir + "-depth";
     for (const std::string& d : {dir, depth_dir}) {
-      if (is_file(join(d, stem + "l-depth.exr"))) {
+      if (io::file_exists(join(d, stem + "l-depth.exr"))) {
         s.disp = join(d, stem + "l-depth.exr");
-        if (is_file(join(d, stem + "r-depth.exr"))) s.disp_right = join(d, stem + "r-depth.exr");
+        if (io::file_exists(join(d, stem + "r-depth.exr")))
+          s.disp_right = join(d, stem + "r-depth.exr");
         break;
       }
     }
@@ -271,7 +272,7 @@ std::unique_ptr<StereoDataset> make_vkitti2(const std::string& root) {
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
     const std::string dr = join(frames, "depth/Camera_1/depth_" + n + ".png");
-    if (is_file(dr)) s.disp_right = dr;
+    if (io::file_exists(dr)) s.disp_right = dr;
     s.encoding = DispEncoding::VKitti2Depth;
     l.add(std::move(s));
   }

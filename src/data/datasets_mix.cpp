@@ -138,9 +138,8 @@ std::string resolve_dataset_root(const std::string& name, const DataConfig& data
 
 std::unique_ptr<StereoDataset> make_dataset(const std::string& name, const DataConfig& data,
                                             const DatasetOptions& opts) {
-  if (name == "middlebury") {
-    return make_dataset("middlebury_" + opts.middlebury_res, data, opts);
-  }
+  if (name == "middlebury")
+    return make_dataset(eval_dataset_name(name, opts.middlebury_res), data, opts);
   if (is_custom_dataset(name)) {
     const auto it = data.custom.find(custom_dataset_key(name));
     if (it == data.custom.end()) {
@@ -182,7 +181,7 @@ std::unique_ptr<StereoDataset> make_dataset(const std::string& name, const DataC
 }
 
 std::unique_ptr<StereoDataset> make_eval_dataset(const std::string& name, const DataConfig& data,
-                                                 const std::string& middlebury_res) {
+                                                 MiddleburyRes middlebury_res) {
   DatasetOptions opts;
   opts.evaluation = true;
   opts.middlebury_res = middlebury_res;

@@ -22,7 +22,6 @@ using detail::fail;
 using detail::file_name_of;
 using detail::glob;
 using detail::is_dir;
-using detail::is_file;
 using detail::join;
 using detail::Lister;
 using detail::make_list;
@@ -68,7 +67,7 @@ void add_sceneflow_part(Lister& l, const std::string& sub, const std::string& pd
     const std::string disp_right = join(join(join(disp_base, rest), "right"), stem + ".pfm");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
-    if (is_file(disp_right)) s.disp_right = disp_right;
+    if (io::file_exists(disp_right)) s.disp_right = disp_right;
     s.encoding = DispEncoding::Pfm;
     l.add(std::move(s));
   }
@@ -172,7 +171,7 @@ std::unique_ptr<StereoDataset> make_kitti(const std::string& root, int year, Spl
     const std::string calib =
         join(join(base, calib_dir),
              frame.substr(0, frame.size() - std::string("_10.png").size()) + ".txt");
-    if (is_file(calib)) s.calib = calib;
+    if (io::file_exists(calib)) s.calib = calib;
     if (split == Split::Train) {
       s.disp = join(join(base, gt_dir), frame);
       l.require("ground truth", left, s.disp);
@@ -202,7 +201,7 @@ std::unique_ptr<StereoDataset> make_middlebury_eval3(
 
   if (split == Split::Train && official_only) {
     const std::string list = join(join(l.root(), "MiddEval3"), "official_train.txt");
-    if (is_file(list)) {
+    if (io::file_exists(list)) {
       const std::vector<std::string> names = read_lines(list);
       const std::set<std::string> wanted(names.begin(), names.end());
       std::set<std::string> found;
@@ -235,7 +234,7 @@ std::unique_ptr<StereoDataset> make_middlebury_eval3(
     s.left = left;
     s.right = join(dir, "im1.png");
     l.require("right image", left, s.right);
-    if (is_file(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
+    if (io::file_exists(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
     if (split == Split::Train) {
       s.disp = join(dir, "disp0GT.pfm");
       s.mask = join(dir, "mask0nocc.png");
@@ -266,7 +265,7 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
       const std::string disp = join(scene, "disp1.png");
       const std::string disp_right = join(scene, "disp5.png");
       std::vector<std::string> lefts;
-      if (is_file(join(scene, "view1.png"))) lefts.push_back(join(scene, "view1.png"));
+      if (io::file_exists(join(scene, "view1.png"))) lefts.push_back(join(scene, "view1.png"));
       for (const std::string& v : glob(scene, "Illum*/Exp*/view1.png")) lefts.push_back(v);
       if (lefts.empty()) {
         fail(name, "no view1.png in " + scene + " (expected " + join(scene, "view1.png") + " or " +
@@ -279,7 +278,7 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
         l.require("right image", left, s.right);
         s.disp = disp;
         l.require("ground truth", left, s.disp);
-        if (is_file(disp_right)) s.disp_right = disp_right;
+        if (io::file_exists(disp_right)) s.disp_right = disp_right;
         s.encoding = DispEncoding::Png8;
         l.add(std::move(s));
       }
@@ -299,13 +298,13 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
     pairs.emplace_back(left, im1);
     if (year == 2014) {
       for (const char* v : {"im1E.png", "im1L.png"}) {
-        if (is_file(join(dir, v))) pairs.emplace_back(left, join(dir, v));
+        if (io::file_exists(join(dir, v))) pairs.emplace_back(left, join(dir, v));
       }
     } else {
       for (int k = 0; k < 4; ++k) {
         const std::string amb = join(dir, "ambient/L0");
         const std::string l0 = join(amb, "im0e" + std::to_string(k) + ".png");
-        if (!is_file(l0)) continue;
+        if (!io::file_exists(l0)) continue;
         const std::string r0 = join(amb, "im1e" + std::to_string(k) + ".png");
         l.require("right image", l0, r0);
         pairs.emplace_back(l0, r0);
@@ -316,8 +315,8 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
       s.left = pr.first;
       s.right = pr.second;
       s.disp = disp;
-      if (is_file(disp1)) s.disp_right = disp1;
-      if (is_file(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
+      if (io::file_exists(disp1)) s.disp_right = disp1;
+      if (io::file_exists(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
       s.encoding = DispEncoding::Pfm;
       l.add(std::move(s));
     }
@@ -342,12 +341,12 @@ std::unique_ptr<StereoDataset> make_eth3d(const std::string& root, Split split) 
     s.left = left;
     s.right = join(dir, "im1.png");
     l.require("right image", left, s.right);
-    if (is_file(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
+    if (io::file_exists(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
     if (split == Split::Train) {
       s.disp = join(join(gt_base, scene), "disp0GT.pfm");
       l.require("ground truth", left, s.disp);
       const std::string mask = join(join(gt_base, scene), "mask0nocc.png");
-      if (is_file(mask)) s.mask = mask;
+      if (io::file_exists(mask)) s.mask = mask;
       s.encoding = DispEncoding::Pfm;
     }
     l.add(std::move(s));

@@ -64,11 +64,6 @@ std::string file_name_of(const std::string& path) {
   return p == std::string::npos ? path : path.substr(p + 1);
 }
 
-bool is_file(const std::string& path) {
-  std::error_code ec;
-  return fs::is_regular_file(fs::status(path, ec));
-}
-
 bool is_dir(const std::string& path) {
   std::error_code ec;
   return fs::is_directory(fs::status(path, ec));
@@ -104,7 +99,8 @@ std::vector<std::string> glob(const std::string& root, const std::string& patter
     for (const std::string& dir : current) {
       if (!has_wildcard(parts[k])) {
         const std::string p = join(dir, parts[k]);
-        if (last ? (want == Want::Files ? is_file(p) : is_dir(p)) : is_dir(p)) next.push_back(p);
+        if (last ? (want == Want::Files ? io::file_exists(p) : is_dir(p)) : is_dir(p))
+          next.push_back(p);
         continue;
       }
       std::error_code ec;
@@ -146,7 +142,7 @@ void Lister::require_root() const {
 
 void Lister::require(const std::string& what, const std::string& left,
                      const std::string& expected) const {
-  if (!is_file(expected))
+  if (!io::file_exists(expected))
     fail(dataset_, "no " + what + " for " + left + " (expected " + expected + ")");
 }
 

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "data/dataset.h"
+#include "io/formats.h"
 
 namespace defom::data::detail {
 
@@ -34,7 +35,6 @@ std::string join(const std::string& a, const std::string& b);
 std::string parent_of(const std::string& path);
 std::string file_name_of(const std::string& path);
 
-bool is_file(const std::string& path);
 bool is_dir(const std::string& path);
 
 enum class Want { Files, Dirs };

@@ -54,12 +54,6 @@ void copy_chw(const cv::Mat& m, float* dst) {
 
 }  // namespace
 
-OnError parse_on_error(const std::string& s) {
-  if (s == "stop") return OnError::Stop;
-  if (s == "skip") return OnError::Skip;
-  throw std::invalid_argument("on_error must be stop or skip, got \"" + s + "\"");
-}
-
 LoaderOptions LoaderOptions::training(const TrainConfig& train) {
   LoaderOptions o;
   o.batch_size = train.batch_size;
@@ -291,7 +285,7 @@ Loader::Result Loader::build(int64_t global_batch) {
         continue;
       } catch (const std::exception& e) {
         const std::string msg = describe(index, e.what());
-        if (opt_.on_error == OnError::Stop) throw DatasetError(msg);
+        if (opt_.on_error == OnError::stop) throw DatasetError(msg);
         const int64_t count = ++skipped_;
         warn("skipping " + msg + " (skipped so far: " + std::to_string(count) + ")");
       }

@@ -21,9 +21,9 @@
 // ranks together holds positions [k*W*batch_size, (k+1)*W*batch_size) of the padded order: the
 // samples of batch k of a single-process loader with batch W*batch_size.
 //
-// Errors: a sample that fails to load or augment either stops the run (OnError::Stop: next()
+// Errors: a sample that fails to load or augment either stops the run (OnError::stop: next()
 // throws DatasetError for that batch, naming the sample's index and left file; later calls go
-// on with the following batches) or is skipped (OnError::Skip: a warning names it, skipped()
+// on with the following batches) or is skipped (OnError::skip: a warning names it, skipped()
 // counts it, and a deterministic substitute - a random other sample, same epoch - takes its
 // place so batches keep their size; after max_attempts failures in a row the batch fails as in
 // Stop mode).
@@ -47,6 +47,7 @@
 
 #include "data/augment.h"
 #include "data/dataset.h"
+#include "io/config.h"
 
 namespace defom {
 struct TrainConfig;
@@ -66,10 +67,6 @@ struct Batch {
   int64_t batch = 0;  // index of the batch within its epoch
 };
 
-enum class OnError { Stop, Skip };
-// "stop" | "skip" (throws std::invalid_argument otherwise).
-OnError parse_on_error(const std::string& s);
-
 struct LoaderOptions {
   int batch_size = 8;
   int num_workers = 2;
@@ -82,10 +79,10 @@ struct LoaderOptions {
   int64_t start_epoch = 0;  // resume position: the first batch returned is
   int64_t start_batch = 0;  // (start_epoch, start_batch); start_batch may exceed an epoch
   int64_t num_epochs = -1;  // next() returns nullopt after epoch num_epochs-1; -1 = endless
-  OnError on_error = OnError::Stop;
-  int max_attempts = 8;  // Skip mode: substitutes tried for one failing sample
-  int num_replicas = 1;  // distributed sharding (see above): number of ranks
-  int rank = 0;          // and this loader's rank, 0 <= rank < num_replicas
+  OnError on_error = OnError::stop;  // eval.on_error's enum (io/config.h)
+  int max_attempts = 8;              // Skip mode: substitutes tried for one failing sample
+  int num_replicas = 1;              // distributed sharding (see above): number of ranks
+  int rank = 0;                      // and this loader's rank, 0 <= rank < num_replicas
   // Warnings (skipped samples); default prints to std::cerr. Called from worker threads, one
   // at a time.
   std::function<void(const std::string&)> warn;

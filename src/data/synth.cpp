@@ -23,6 +23,7 @@
 #include "data/synth_internal.h"
 #include "io/formats.h"
 #include "util/atomic_file.h"
+#include "util/clock.h"
 
 namespace defom::data {
 
@@ -318,7 +319,7 @@ std::string synthetic_output_difference(const SynthOptions& opts) {
 }
 
 SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress) {
-  const auto t0 = std::chrono::steady_clock::now();
+  const double t0 = util::monotonic_seconds();
   if (opts.out.empty()) throw std::invalid_argument("synth: no output folder given");
   const SynthCounts counts = synthetic_counts(opts);
   const std::vector<SynthPair> pairs = synthetic_layout(opts);
@@ -441,8 +442,7 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
       }
       const std::size_t k = done.fetch_add(1) + 1;
       if (progress && (k % step == 0 || k == pairs.size())) {
-        const double sec =
-            std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        const double sec = util::monotonic_seconds() - t0;
         std::lock_guard<std::mutex> lock(mu);
         *progress << "synth: " << k << "/" << pairs.size() << " pairs (" << (100 * k / pairs.size())
                   << "%), " << std::fixed << std::setprecision(1) << sec << " s"
@@ -483,7 +483,7 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   r.files = pairs.size() * (list ? 3 : opts.final_pass ? 6 : 4) + rig_files;
   r.min_disp = pairs.empty() ? 0.0f : dmin;
   r.max_disp = pairs.empty() ? 0.0f : dmax;
-  r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  r.seconds = util::monotonic_seconds() - t0;
   return r;
 }
 

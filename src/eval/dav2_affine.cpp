@@ -17,41 +17,14 @@
 #include "models/runtime.h"
 #include "models/weights.h"
 #include "util/atomic_file.h"
+#include "util/clock.h"
+#include "util/cv_maps.h"
 
 namespace defom::eval {
 
 namespace fs = std::filesystem;
 
 namespace {
-
-cv::Mat as_float(const cv::Mat& m, const char* what) {
-  if (m.empty() || m.dims != 2 || m.channels() != 1 ||
-      (m.depth() != CV_32F && m.depth() != CV_64F)) {
-    throw std::invalid_argument(std::string(what) +
-                                ": expected a non-empty single-channel CV_32F/CV_64F map");
-  }
-  if (m.depth() == CV_32F) return m;
-  cv::Mat f;
-  m.convertTo(f, CV_32F);
-  return f;
-}
-
-// Mask as 0/1 per pixel (CV_8UC1 != 0, CV_32FC1 >= 0.5, empty = all).
-cv::Mat mask_u8(const cv::Mat& mask, cv::Size size, const char* what) {
-  if (mask.empty()) return cv::Mat(size, CV_8UC1, cv::Scalar(1));
-  if (mask.size() != size || mask.channels() != 1) {
-    throw std::invalid_argument(std::string(what) + ": mask size or channels do not match");
-  }
-  cv::Mat out;
-  if (mask.depth() == CV_8U) {
-    out = mask != 0;
-  } else if (mask.depth() == CV_32F) {
-    out = mask >= 0.5f;
-  } else {
-    throw std::invalid_argument(std::string(what) + ": mask must be CV_8UC1 or CV_32FC1");
-  }
-  return out;
-}
 
 std::string fmt(const std::optional<double>& v, int precision) {
   if (!v) return "n/a";
@@ -70,10 +43,11 @@ nlohmann::json opt_json(const std::optional<double>& v) {
 
 std::optional<AffineFit> fit_scale_shift(const cv::Mat& x_in, const cv::Mat& gt_in,
                                          const cv::Mat& mask_in) {
-  const cv::Mat x = as_float(x_in, "fit_scale_shift: x");
-  const cv::Mat gt = as_float(gt_in, "fit_scale_shift: gt");
+  const cv::Mat x = util::as_float_map(x_in, "fit_scale_shift: x");
+  const cv::Mat gt = util::as_float_map(gt_in, "fit_scale_shift: gt");
   if (x.size() != gt.size()) throw std::invalid_argument("fit_scale_shift: sizes differ");
-  const cv::Mat m = mask_u8(mask_in, gt.size(), "fit_scale_shift");
+  cv::Mat m = util::as_binary_mask(mask_in, gt.size(), "fit_scale_shift: mask");
+  if (m.empty()) m = cv::Mat(gt.size(), CV_8UC1, cv::Scalar(1));
   // Two passes (means, then centred sums) in double for accuracy.
   std::int64_t n = 0;
   double sx = 0.0, sg = 0.0;
@@ -117,8 +91,8 @@ std::optional<AffineFit> fit_scale_shift(const cv::Mat& x_in, const cv::Mat& gt_
 Dav2ImageResult evaluate_dav2_image(const cv::Mat& idepth_in, const cv::Mat& gt_in,
                                     const cv::Mat& valid, const Protocol& protocol,
                                     const std::string& name, cv::Mat* aligned) {
-  const cv::Mat idepth = as_float(idepth_in, "evaluate_dav2_image: depth");
-  const cv::Mat gt = as_float(gt_in, "evaluate_dav2_image: gt");
+  const cv::Mat idepth = util::as_float_map(idepth_in, "evaluate_dav2_image: depth");
+  const cv::Mat gt = util::as_float_map(gt_in, "evaluate_dav2_image: gt");
   if (idepth.size() != gt.size()) {
     throw std::invalid_argument(name + ": depth is " + std::to_string(idepth.cols) + "x" +
                                 std::to_string(idepth.rows) + " but ground truth is " +
@@ -351,15 +325,14 @@ Dav2Accumulator evaluate_dav2_dataset(const Dav2DepthPredictor& predictor,
       if (s.disp.empty())
         throw data::DatasetError(files.left + ": no ground truth to evaluate against");
       const auto lt = infer::image_to_tensor(s.left), rt = infer::image_to_tensor(s.right);
-      const auto t0 = std::chrono::steady_clock::now();
+      const double t0 = util::monotonic_seconds();
       torch::Tensor d;
       try {
         d = predictor.predict(lt, rt);
       } catch (const std::invalid_argument& e) {
         throw std::invalid_argument(files.left + ": " + e.what());
       }
-      const double secs =
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      const double secs = util::monotonic_seconds() - t0;
       const cv::Mat idepth = infer::tensor_to_mat(d);
       cv::Mat aligned;
       const auto r = evaluate_dav2_image(idepth, s.disp, s.valid, protocol, files.left,
@@ -384,7 +357,7 @@ Dav2Accumulator evaluate_dav2_dataset(const Dav2DepthPredictor& predictor,
         if (r.ok()) io::write_pfm(stem + "_aligned.pfm", aligned);
       }
     } catch (const std::exception& e) {
-      if (opts.stop_on_error) throw;
+      if (opts.on_error == OnError::stop) throw;
       if (errors) ++*errors;
       if (opts.log) *opts.log << "error: " << files.left << ": " << e.what() << " (skipped)\n";
     }
@@ -405,16 +378,17 @@ nlohmann::json run_dav2_affine(const Dav2DepthPredictor& predictor, const Config
       "pixels; EPE = mean |aligned - gt|; STD = population std of gt / max(aligned, 0.05); "
       "dataset values are means over images";
   std::vector<Dav2Summary> summaries;
-  for (const auto& name : opts.datasets) {
-    const std::string protocol_name = name == "middlebury" ? "middlebury_" + opts.res : name;
+  for (const auto& name : cfg.eval.datasets) {
+    const std::string protocol_name = eval_dataset_name(name, cfg.eval.middlebury_res);
     const auto protocol = protocol_by_name(protocol_name);
-    const auto dataset = data::make_eval_dataset(name, cfg.data, opts.res);
+    const auto dataset = data::make_eval_dataset(name, cfg.data, cfg.eval.middlebury_res);
     log << "== DAv2 affine " << protocol.display_name << ": " << dataset->size() << " images ("
         << protocol.valid_rule() << ")\n";
     int errors = 0;
     const std::string save = opts.save_dir.empty() ? "" : opts.save_dir + "/" + protocol_name;
     Dav2RunOptions o = opts;
     if (!o.log) o.log = &log;
+    o.on_error = cfg.eval.on_error;
     const auto acc = evaluate_dav2_dataset(predictor, *dataset, protocol, o, save, &errors);
     const auto summary = acc.summary();
     log << summary.summary_line() << "\n";

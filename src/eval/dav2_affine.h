@@ -136,15 +136,15 @@ class Dav2DepthPredictor {
 
 // ---- datasets ----------------------------------------------------------------------------
 
+// The datasets, the Middlebury resolution and what a bad sample does come from the config
+// (eval.datasets, eval.middlebury_res, eval.on_error).
 struct Dav2RunOptions {
-  std::vector<std::string> datasets;  // things | kitti12 | kitti15 | middlebury | eth3d
-  std::string res = "H";              // Middlebury F | H | Q
-  std::string json_out;               // all numbers as JSON (atomic) when set
-  std::string save_dir;               // per image <dataset>/<stem>_idepth.pfm (raw, full size) and
-                                      // _aligned.pfm when set
-  std::ostream* log = nullptr;        // per-image lines (also summary lines, table to `log` below)
+  std::string json_out;         // all numbers as JSON (atomic) when set
+  std::string save_dir;         // per image <dataset>/<stem>_idepth.pfm (raw, full size) and
+                                // _aligned.pfm when set
+  std::ostream* log = nullptr;  // per-image lines (also summary lines, table to `log` below)
   bool per_image_lines = true;
-  bool stop_on_error = true;
+  OnError on_error = OnError::stop;  // run_dav2_affine: eval.on_error
   int64_t limit = -1;
 };
 
@@ -153,8 +153,8 @@ Dav2Accumulator evaluate_dav2_dataset(const Dav2DepthPredictor& predictor,
                                       const Dav2RunOptions& opts, const std::string& save_dir,
                                       int* errors = nullptr);
 
-// Every dataset in turn: summary lines, the EPE/STD table, JSON (returned, and written to
-// json_out when set).
+// Every dataset of cfg.eval.datasets in turn: summary lines, the EPE/STD table, JSON (returned, and
+// written to json_out when set).
 nlohmann::json run_dav2_affine(const Dav2DepthPredictor& predictor, const Config& cfg,
                                const Dav2RunOptions& opts, std::ostream& log);
 

@@ -9,15 +9,6 @@
 
 namespace defom::eval {
 
-std::string parse_middlebury_res(const std::string& res) {
-  std::string r = res;
-  std::transform(r.begin(), r.end(), r.begin(), ::tolower);
-  if (r == "full" || r == "f") return "F";
-  if (r == "half" || r == "h") return "H";
-  if (r == "quarter" || r == "q") return "Q";
-  throw std::invalid_argument("--res '" + res + "': expected full, half or quarter (or F, H, Q)");
-}
-
 nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg) {
   return {{"encoder", cfg.dinov2_encoder},
           {"trainable_parameters", predictor.model()->count_parameters(true)},
@@ -39,10 +30,11 @@ nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& c
   std::vector<DatasetSummary> summaries;
   std::vector<std::string> conf_names;
   std::vector<ConfidenceSummary> conf_summaries;
-  for (const auto& name : opts.datasets) {
-    const std::string protocol_name = name == "middlebury" ? "middlebury_" + opts.res : name;
-    auto protocol = protocol_for_dataset(name, cfg.data, opts.res);
-    auto dataset = data::make_eval_dataset(name, cfg.data, opts.res);
+  const MiddleburyRes res = cfg.eval.middlebury_res;
+  for (const auto& name : cfg.eval.datasets) {
+    const std::string protocol_name = eval_dataset_name(name, res);
+    auto protocol = protocol_for_dataset(name, cfg.data, res);
+    auto dataset = data::make_eval_dataset(name, cfg.data, res);
     log << "== " << protocol.display_name << ": " << dataset->size() << " images";
     if (opts.evaluate.limit >= 0 && static_cast<size_t>(opts.evaluate.limit) < dataset->size())
       log << " (evaluating the first " << opts.evaluate.limit << ")";
@@ -50,6 +42,7 @@ nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& c
     doc["dataset_order"].push_back(protocol_name);
     auto opts_ds = opts.evaluate;
     opts_ds.lr_tau = cfg.camera.lr_tau;  // the config's (defom_eval --lr-tau sets camera.lr_tau)
+    opts_ds.on_error = cfg.eval.on_error;
     if (!opts_ds.save_dir.empty()) {
       // custom:<name> -> folder custom_<name>
       std::string folder = protocol_name;
@@ -99,29 +92,30 @@ nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& c
 nlohmann::json run_submission(const infer::Predictor& predictor, const Config& cfg,
                               const SubmitRunOptions& opts, std::ostream& log) {
   if (opts.out_dir.empty()) throw std::invalid_argument("--submit needs --out DIR");
-  if (opts.datasets.empty()) throw std::invalid_argument("--submit needs --dataset");
+  const std::vector<std::string>& datasets = cfg.eval.datasets;
+  if (datasets.empty()) throw std::invalid_argument("--submit needs --dataset (eval.datasets)");
   const auto has = [&](const char* n) {
-    return std::find(opts.datasets.begin(), opts.datasets.end(), n) != opts.datasets.end();
+    return std::find(datasets.begin(), datasets.end(), n) != datasets.end();
   };
   if (has("kitti12") && has("kitti15")) {
     throw std::invalid_argument(
         "KITTI 2012 and 2015 submissions both use disp_0/: write them to separate --out "
         "folders");
   }
-  for (const auto& name : opts.datasets) submission_format(name);  // fail before any work
+  for (const auto& name : datasets) submission_format(name);  // fail before any work
   nlohmann::json doc;
   doc["mode"] = "submission";
   doc["model"] = model_json(predictor, cfg.model);
   doc["out"] = opts.out_dir;
   doc["method"] = opts.method;
-  for (const auto& name : opts.datasets) {
+  for (const auto& name : datasets) {
     const std::string format = submission_format(name);
     std::vector<data::Split> splits = {data::Split::Test};
     if (format == "middlebury" && opts.middlebury_training) splits.push_back(data::Split::Train);
     for (const auto split : splits) {
       data::DatasetOptions dopts;
       dopts.split = split;
-      dopts.middlebury_res = opts.res;
+      dopts.middlebury_res = cfg.eval.middlebury_res;
       // Middlebury training: the official scenes (MiddEval3/official_train.txt), as evaluated.
       dopts.evaluation = split == data::Split::Train;
       const auto dataset = data::make_dataset(name, cfg.data, dopts);
@@ -130,12 +124,12 @@ nlohmann::json run_submission(const infer::Predictor& predictor, const Config& c
       so.out_dir = opts.out_dir;
       so.format = format;
       so.method = opts.method;
-      so.stop_on_error = opts.stop_on_error;
+      so.on_error = cfg.eval.on_error;
       so.limit = opts.limit;
       so.warmup = opts.warmup;
       std::string key = name;
       if (format == "middlebury") {
-        so.middlebury_res = name == "middlebury" ? opts.res.at(0) : name.back();
+        so.middlebury_res = eval_dataset_name(name, cfg.eval.middlebury_res).back();
         so.middlebury_split = split == data::Split::Test ? "test" : "training";
         key = "middlebury_" + so.middlebury_split + std::string(1, so.middlebury_res);
       }

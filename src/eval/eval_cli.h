@@ -13,10 +13,11 @@
 
 namespace defom::eval {
 
+// The datasets, the Middlebury resolution and what a bad sample does come from the config
+// (eval.datasets, eval.middlebury_res, eval.on_error), as the left-right threshold
+// (camera.lr_tau): run_evaluation sets them in `evaluate`.
 struct EvalRunOptions {
-  std::vector<std::string> datasets;  // things | kitti12 | kitti15 | middlebury | eth3d
-  std::string res = "H";              // Middlebury resolution F | H | Q
-  std::string json_out;               // all numbers as JSON (atomic) when set
+  std::string json_out;  // all numbers as JSON (atomic) when set
   EvaluateOptions evaluate;
   // The paper's "time (s) for a 960x540 input": one timed forward of a synthetic
   // time_h x time_w pair after time_warmup untimed ones (JSON "time_960x540_s"; slow on CPU).
@@ -25,31 +26,28 @@ struct EvalRunOptions {
   int time_warmup = 1;
 };
 
-// Accepts full|half|quarter or F|H|Q; throws std::invalid_argument otherwise.
-std::string parse_middlebury_res(const std::string& res);
-
 // The JSON document's "model" entry: encoder, ablation switches, parameter counts, iterations.
 nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg);
 
-// Evaluates each dataset in turn; returns the JSON document (also written to json_out).
+// Evaluates each dataset of cfg.eval.datasets in turn; returns the JSON document (also written
+// to json_out).
 nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& cfg,
                               const EvalRunOptions& opts, std::ostream& log);
 
+// The datasets (kitti12 | kitti15 | middlebury(_F|H|Q) | eth3d), the resolution of
+// "middlebury" and what a bad sample does: cfg.eval.datasets, middlebury_res and on_error.
 struct SubmitRunOptions {
-  std::vector<std::string> datasets;  // kitti12 | kitti15 | middlebury(_F|H|Q) | eth3d
-  std::string res = "H";              // Middlebury resolution F | H | Q (for "middlebury")
-  std::string out_dir;                // the submission root, shared by all datasets
-  std::string method = "DEFOM";       // Middlebury method name
-  bool middlebury_training = false;   // also write training<res> (MiddEval3 uploads need both)
-  std::string json_out;               // file list and runtimes as JSON when set
-  bool stop_on_error = true;
+  std::string out_dir;               // the submission root, shared by all datasets
+  std::string method = "DEFOM";      // Middlebury method name
+  bool middlebury_training = false;  // also write training<res> (MiddEval3 uploads need both)
+  std::string json_out;              // file list and runtimes as JSON when set
   int64_t limit = -1;
   int warmup = 1;  // untimed forwards on each dataset's first image (SubmissionOptions::warmup)
 };
 
-// Writes the benchmark files of each dataset's TEST split (data::Split::Test, no ground truth)
-// into out_dir (submission.h formats; KITTI 2012 and 2015 share disp_0/ and so cannot go into
-// one folder together: std::invalid_argument). Progress line per image. Returns the JSON
+// Writes the benchmark files of each cfg.eval.datasets entry's TEST split (data::Split::Test, no
+// ground truth) into out_dir (submission.h formats; KITTI 2012 and 2015 share disp_0/ and so cannot
+// go into one folder together: std::invalid_argument). Progress line per image. Returns the JSON
 // document (also written to json_out).
 nlohmann::json run_submission(const infer::Predictor& predictor, const Config& cfg,
                               const SubmitRunOptions& opts, std::ostream& log);

@@ -320,7 +320,7 @@ EvaluateResult evaluate_dataset(const infer::Predictor& predictor,
         }
       }
     } catch (const std::exception& e) {
-      if (opts.stop_on_error) throw;
+      if (opts.on_error == OnError::stop) throw;
       if (sharded) {
         records[i * image_len] = 0.0;
         records[i * image_len + 1] = 1.0;
@@ -449,7 +449,7 @@ SubmissionResult write_submission_dataset(const infer::Predictor& predictor,
       }
       result.images.push_back(std::move(im));
     } catch (const std::exception& e) {
-      if (opts.stop_on_error) throw;
+      if (opts.on_error == OnError::stop) throw;
       ++result.errors;
       if (opts.log) *opts.log << "error: " << files.left << ": " << e.what() << " (skipped)\n";
     }

@@ -38,11 +38,11 @@ struct Shard {
 struct EvaluateOptions {
   std::ostream* log = nullptr;  // per-image and summary lines; nullptr = silent
   bool per_image_lines = true;
-  std::string save_dir;       // colourised disparity, error map and PFM per image when set
-  bool indetail = false;      // Middlebury regions: occluded, non-occluded, textureless
-  bool stop_on_error = true;  // false: report a bad sample and continue
-  int64_t limit = -1;         // evaluate only the first N samples (-1: all)
-  Shard shard;                // count > 1: this rank's share only (see Shard)
+  std::string save_dir;              // colourised disparity, error map and PFM per image when set
+  bool indetail = false;             // Middlebury regions: occluded, non-occluded, textureless
+  OnError on_error = OnError::stop;  // skip: report a bad sample and continue
+  int64_t limit = -1;                // evaluate only the first N samples (-1: all)
+  Shard shard;                       // count > 1: this rank's share only (see Shard)
   // Left-right consistency confidence (geometry/confidence.h): a second forward per image on the
   // mirrored, swapped pair; its sparsification curve over all valid pixels of the dataset.
   bool confidence = false;
@@ -66,7 +66,7 @@ struct ConfidenceSummary {
 
 struct EvaluateResult {
   Accumulator accumulator;
-  int errors = 0;  // samples that could not be evaluated (stop_on_error = false)
+  int errors = 0;  // samples that could not be evaluated (on_error skip)
   std::optional<ConfidenceSummary> confidence;  // with EvaluateOptions::confidence
   explicit EvaluateResult(Protocol p) : accumulator(std::move(p)) {}
 };
@@ -107,8 +107,8 @@ struct SubmissionOptions {
   std::string method = "DEFOM";           // Middlebury: disp0<METHOD>.pfm, time<METHOD>.txt
   std::string middlebury_split = "test";  // "test" or "training" (folder <split><res>)
   char middlebury_res = 'H';
-  std::string display_name;   // in progress lines, e.g. "KITTI2015 test"
-  bool stop_on_error = true;  // false: report a bad sample and continue
+  std::string display_name;          // in progress lines, e.g. "KITTI2015 test"
+  OnError on_error = OnError::stop;  // skip: report a bad sample and continue
   int64_t limit = -1;
   // Untimed forwards on the first sample before the timed ones, so that one-off start-up costs
   // (allocations, thread pools) do not end up in the first image's runtime.

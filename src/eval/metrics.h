@@ -125,7 +125,7 @@ Protocol custom_protocol(const std::string& name, const CustomDatasetConfig& cfg
 // "middlebury" (at middlebury_res) and custom:<name> of data (std::invalid_argument if it is not
 // declared).
 Protocol protocol_for_dataset(const std::string& name, const DataConfig& data,
-                              const std::string& middlebury_res = "H");
+                              MiddleburyRes middlebury_res = MiddleburyRes::H);
 
 // ---- per image ---------------------------------------------------------------------------
 

@@ -168,7 +168,7 @@ Protocol custom_protocol(const std::string& name, const CustomDatasetConfig& cfg
 }
 
 Protocol protocol_for_dataset(const std::string& name, const DataConfig& data,
-                              const std::string& middlebury_res) {
+                              MiddleburyRes middlebury_res) {
   if (is_custom_dataset(name)) {
     const auto it = data.custom.find(custom_dataset_key(name));
     if (it == data.custom.end())
@@ -176,7 +176,7 @@ Protocol protocol_for_dataset(const std::string& name, const DataConfig& data,
                                   custom_dataset_key(name));
     return custom_protocol(name, it->second);
   }
-  return protocol_by_name(name == "middlebury" ? "middlebury_" + middlebury_res : name);
+  return protocol_by_name(eval_dataset_name(name, middlebury_res));
 }
 
 }  // namespace defom::eval

@@ -226,14 +226,8 @@ nlohmann::json run_sweep(const SweepOptions& opts, std::ostream& log) {
                                       " (expected <ckpt-dir>/<variant>.pth)");
         }
       }
-      popts.iters = opts.valid_iters >= 0 ? opts.valid_iters : cfg.eval.valid_iters;
-      int scale = opts.scale_iters >= 0 ? opts.scale_iters : cfg.eval.scale_iters;
-      if (!cfg.model.scale_update) scale = 0;
-      popts.scale_iters = std::min(scale, popts.iters);
-      infer::Predictor predictor(cfg.model, popts);
+      infer::Predictor predictor(cfg, popts);
       EvalRunOptions ropts;
-      ropts.datasets = opts.datasets.empty() ? cfg.eval.datasets : opts.datasets;
-      ropts.res = parse_middlebury_res(opts.res.empty() ? cfg.eval.middlebury_res : opts.res);
       ropts.evaluate = opts.evaluate;
       if (!ropts.evaluate.save_dir.empty()) ropts.evaluate.save_dir += "/" + variant;
       ropts.time_forward = opts.time_forward;

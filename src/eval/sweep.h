@@ -5,7 +5,8 @@
 // --time-960x540; "-" when not measured); per dataset its reported number: FlyingThings EPE
 // (px), the others their protocol's Bad rate (%; KITTI Bad 3, Middlebury Bad 2, ETH3D Bad 1).
 // Each variant's weights: <ckpt_dir>/<variant>.pth (variant = the config's file stem) or the
-// deterministic fill; iterations from each variant's eval section unless overridden.
+// deterministic fill; iterations, datasets and resolution from each variant's config after the
+// overrides (defom_eval's --iters, --dataset, --res write eval.* keys).
 #pragma once
 
 #include <nlohmann/json.hpp>
@@ -23,16 +24,10 @@ struct SweepOptions {
   std::string ckpt_dir;                // <ckpt_dir>/<variant>.pth
   bool fill_deterministic = false;     // instead of ckpt_dir
   bool strict = true;
-  std::vector<std::string> datasets;  // empty: each variant's eval.datasets
-  std::string res;                    // Middlebury F|H|Q; empty: each variant's eval.middlebury_res
-  int valid_iters = -1;               // -1: each variant's eval.valid_iters
-  // -1: each variant's eval.scale_iters. Variants without scale update always use 0; the scale
-  // iterations are capped at the iterations.
-  int scale_iters = -1;
   bool time_forward = false;  // measure the 960x540 forward (time_h x time_w)
   int64_t time_h = 540, time_w = 960;
   int time_warmup = 1;
-  EvaluateOptions evaluate;  // log, limit, stop_on_error, save_dir (+ /<variant>)
+  EvaluateOptions evaluate;  // log, limit, save_dir (+ /<variant>)
   std::string json_out;      // every variant's document + the table (rewritten after each variant)
   std::string table_out;     // the markdown table
   bool stop_on_variant_error = false;  // false: a failing variant is reported, the rest run

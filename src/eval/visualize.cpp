@@ -10,38 +10,14 @@
 #include <vector>
 
 #include "io/formats.h"
+#include "util/cv_maps.h"
 
 namespace defom::eval {
 
+using util::as_binary_mask;
+using util::as_float_map;
+
 namespace {
-
-cv::Mat as_float_map(const cv::Mat& m, const char* what) {
-  if (m.empty() || m.dims != 2 || m.channels() != 1 ||
-      (m.depth() != CV_32F && m.depth() != CV_64F)) {
-    throw std::invalid_argument(std::string(what) +
-                                ": expected a non-empty single-channel CV_32F or CV_64F map");
-  }
-  if (m.depth() == CV_32F) return m;
-  cv::Mat f;
-  m.convertTo(f, CV_32F);
-  return f;
-}
-
-// CV_8UC1 0/1 (empty = all set); CV_32F/CV_64F set where >= 0.5, integer types where != 0.
-cv::Mat as_binary_mask(const cv::Mat& m, const cv::Size& size, const char* what) {
-  if (m.empty()) return {};
-  if (m.dims != 2 || m.channels() != 1 || m.size() != size) {
-    throw std::invalid_argument(std::string(what) +
-                                ": expected a single-channel mask of the disparity's size");
-  }
-  cv::Mat out;
-  if (m.depth() == CV_32F || m.depth() == CV_64F) {
-    cv::compare(m, 0.5, out, cv::CMP_GE);
-  } else {
-    cv::compare(m, 0, out, cv::CMP_NE);
-  }
-  return out / 255;
-}
 
 bool set_at(const cv::Mat& mask, int y, int x) {
   return mask.empty() || mask.at<unsigned char>(y, x) != 0;

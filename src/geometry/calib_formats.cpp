@@ -21,13 +21,6 @@ namespace defom::geom::calib_detail {
   throw CalibError(name + ": " + what);
 }
 
-std::string trim(const std::string& s) {
-  const auto b = s.find_first_not_of(" \t\r\n");
-  if (b == std::string::npos) return "";
-  const auto e = s.find_last_not_of(" \t\r\n");
-  return s.substr(b, e - b + 1);
-}
-
 namespace {
 
 // Every parser's result starts here: the format and the file(s) it came from.

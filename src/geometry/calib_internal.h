@@ -9,13 +9,14 @@
 #include <utility>
 
 #include "geometry/calib.h"
+#include "util/strings.h"
 
 namespace defom::geom::calib_detail {
 
 // Throws CalibError("<name>: <what>").
 [[noreturn]] void fail(const std::string& name, const std::string& what);
 // `s` without leading and trailing whitespace.
-std::string trim(const std::string& s);
+using util::trim;
 
 // OpenCV FileStorage: the keys of one or more files (merged), then the rig.
 struct OpenCVKeys {

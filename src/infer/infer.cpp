@@ -19,6 +19,7 @@
 #include "geometry/rectify.h"
 #include "io/formats.h"
 #include "util/atomic_file.h"
+#include "util/clock.h"
 
 namespace defom::infer {
 
@@ -156,7 +157,7 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
         << "\n";
   }
   std::vector<InferResult> results;
-  const auto t_start = std::chrono::steady_clock::now();
+  const double t_start = util::monotonic_seconds();
   for (size_t i = 0; i < pairs.size(); ++i) {
     const auto& p = pairs[i];
     const std::string stem = fs::path(p.left).stem().string();
@@ -207,18 +208,18 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
       intr = intr.scaled(opts.scale);
       intr.size = left.size();
     }
-    const auto t0 = std::chrono::steady_clock::now();
+    const double t0 = util::monotonic_seconds();
     auto disp = predictor.predict(left, right, p.left);
-    const auto t1 = std::chrono::steady_clock::now();
+    const double t1 = util::monotonic_seconds();
     std::optional<geom::LRConsistency> lr;
     if (opts.camera.confidence) {
       cv::Mat lm, rm;
       geom::mirror_swap(left, right, lm, rm);
       const cv::Mat dr = geom::right_disparity_from_mirrored(predictor.predict(lm, rm, p.right));
       lr = geom::lr_consistency(disp, dr, opts.camera.lr_tau);
-      r.lr_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
+      r.lr_seconds = util::monotonic_seconds() - t1;
     }
-    r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    r.seconds = util::monotonic_seconds() - t0;
     if (single_file) {
       r.pfm = opts.out;
     } else {
@@ -289,8 +290,7 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
     }
     double mn, mx;
     cv::minMaxLoc(disp, &mn, &mx);
-    const double elapsed =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+    const double elapsed = util::monotonic_seconds() - t_start;
     const double eta =
         elapsed / static_cast<double>(i + 1) * static_cast<double>(pairs.size() - i - 1);
     log << "[" << (i + 1) << "/" << pairs.size() << "] " << p.left << " (" << left.cols << "x"

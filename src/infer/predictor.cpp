@@ -10,10 +10,10 @@
 
 namespace defom::infer {
 
-Predictor::Predictor(const ModelConfig& cfg, const PredictorOptions& opts)
-    : model_(models::DEFOMStereo(cfg)),
-      iters_(opts.iters),
-      scale_iters_(opts.scale_iters),
+Predictor::Predictor(const Config& cfg, const PredictorOptions& opts)
+    : model_(models::DEFOMStereo(cfg.model)),
+      iters_(cfg.eval.valid_iters),
+      scale_iters_(cfg.eval.scale_iters),
       min_size_(opts.min_size) {
   if (opts.fill_deterministic && !opts.ckpt.empty()) {
     throw std::invalid_argument("give either a checkpoint or --fill-deterministic, not both");
@@ -26,11 +26,6 @@ Predictor::Predictor(const ModelConfig& cfg, const PredictorOptions& opts)
     throw std::invalid_argument(
         "no weights: pass --ckpt FILE (a DEFOM-Stereo checkpoint) or --fill-deterministic");
   }
-  if (scale_iters_ > 0 && !model_->scale_update_block) {
-    throw std::invalid_argument(
-        "this model variant has no scale update (model.scale_update: false): use --scale-iters 0");
-  }
-  if (scale_iters_ > iters_) throw std::invalid_argument("scale iterations exceed iterations");
   model_->eval();
   // The faster layout on this CPU (channels-last with AVX-512, NCHW otherwise: measured in
   // models/runtime.h); golden parity holds in both (tests/models).

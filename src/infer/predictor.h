@@ -18,16 +18,16 @@ struct PredictorOptions {
   std::string ckpt;                 // full DEFOM checkpoint; empty with fill_deterministic
   bool fill_deterministic = false;  // ../shared/golden/FILL.md weights instead of a checkpoint
   bool strict = true;               // strict checkpoint key matching
-  // The binaries take these from eval.valid_iters / eval.scale_iters (add_iteration_options).
-  int iters = EvalConfig().valid_iters;
-  int scale_iters = EvalConfig().scale_iters;
-  int64_t min_size = 32;  // smaller inputs are refused
+  int64_t min_size = 32;            // smaller inputs are refused
 };
 
 class Predictor {
  public:
-  Predictor(const ModelConfig& cfg, const PredictorOptions& opts);
-  // Wraps an existing model (training validation); no weights are loaded.
+  // The model of cfg.model, run for cfg.eval.valid_iters iterations of which the first
+  // cfg.eval.scale_iters are scale updates (validate() checks them against the model).
+  Predictor(const Config& cfg, const PredictorOptions& opts);
+  // Wraps an existing model (training validation: its config's eval iterations); no weights
+  // are loaded.
   Predictor(models::DEFOMStereo model, int iters, int scale_iters);
 
   // (B,3,H,W) RGB 0..255 -> (B,1,H,W) disparity; pads and unpads internally.

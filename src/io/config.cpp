@@ -152,6 +152,19 @@ std::string parse_string(const YAML::Node& n, const Ctx& ctx) {
   return n.Scalar();
 }
 
+// An enumerated key: one of its words (EnumWords), read here once; the rest of the code sees
+// the enum.
+template <class E>
+E parse_enum(const YAML::Node& n, const Ctx& ctx) {
+  E out{};
+  if (is_plain_scalar(n) && parse_enum_word(n.Scalar(), out)) return out;
+  if (!n.IsScalar()) type_error(ctx, EnumWords<E>::expected(), n);
+  std::vector<std::string> words;
+  for (const auto& [value, w] : EnumWords<E>::words()) words.push_back(w);
+  fail(where(ctx.src, ctx.mark) + ": '" + ctx.key + "' must be " + EnumWords<E>::expected() +
+       ", got '" + n.Scalar() + "'" + did_you_mean(n.Scalar(), words));
+}
+
 template <class T, class ParseOne>
 std::vector<T> parse_list(const YAML::Node& n, const Ctx& ctx, const char* expected,
                           ParseOne parse_one) {
@@ -290,6 +303,8 @@ void set_field(Config& cfg, const Field& field, const YAML::Node& value, const S
         using T = std::decay_t<decltype(target)>;
         if constexpr (std::is_same_v<T, std::string>) {
           target = parse_string(value, ctx);
+        } else if constexpr (std::is_enum_v<T>) {
+          target = parse_enum<T>(value, ctx);
         } else if constexpr (std::is_same_v<T, int>) {
           target = parse_int(value, ctx);
         } else if constexpr (std::is_same_v<T, double>) {

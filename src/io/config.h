@@ -10,6 +10,21 @@
 
 namespace defom {
 
+// The enumerated settings: read once, when the configuration loads (an unknown word is an error
+// naming the key and the words it takes), and printed back as the same words (to_string).
+enum class Precision { fp32, bf16 };                         // model.precision
+enum class BnMode { train, frozen, until_validation };       // train.bn_mode
+enum class MemoryFormat { nchw, channels_last, automatic };  // train.channels_last: false|true|auto
+enum class MiddleburyRes { F, H, Q };  // eval.middlebury_res (full|half|quarter)
+enum class OnError { stop, skip };     // eval.on_error
+
+// The YAML word of each value ("fp32", "until_validation", "auto", "H", "skip").
+std::string to_string(Precision value);
+std::string to_string(BnMode value);
+std::string to_string(MemoryFormat value);
+std::string to_string(MiddleburyRes value);
+std::string to_string(OnError value);
+
 // The model's architecture (reference argparse names) plus the Table-3 ablation switches.
 struct ModelConfig {
   std::string dinov2_encoder = "vits";  // vits | vitb | vitl | vitg
@@ -29,7 +44,7 @@ struct ModelConfig {
   bool scale_update = true;       // SU: build scale_update_block (set false when scale_iters are 0)
   double drop_path_rate = 0.2;    // cnet drop-path on the DAv2 context terms (training only)
   std::string dav2_checkpoint;    // Depth Anything V2 .pth loaded into defomencoder.depth_anything
-  std::string precision = "fp32";  // fp32 | bf16
+  Precision precision = Precision::fp32;
   // The encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) where faster
   // (models/kernels/winograd_conv):
   // fewer products, rounding ~3x the direct convolution's; fp32 only.
@@ -65,12 +80,12 @@ struct TrainConfig {
   //                     for fine-tuning on tiny batches)
   //   until_validation  trains until the first validation (step val_freq), frozen after: what
   //                     the reference's single-process train_stereo.py does
-  std::string bn_mode = "train";
+  BnMode bn_mode = BnMode::train;
   // Memory format of training's convolutions: false (NCHW, the parity default) | true
   // (channels-last) | auto (channels-last where it is the faster one: CPUs with AVX-512, see
   // models::channels_last_is_faster). Channels-last gradients agree with the reference's to
   // ~1e-3 relative instead of 1e-4 (summation order). models::use_channels_last resolves it.
-  std::string channels_last = "false";
+  MemoryFormat channels_last = MemoryFormat::nchw;
   int seed = 1234;
   int num_workers = 2;
   std::string device = "cpu";
@@ -104,7 +119,9 @@ struct EvalConfig {
   int scale_iters = 8;
   // things | kitti12 | kitti15 | eth3d | middlebury (at middlebury_res) | middlebury_F|H|Q
   std::vector<std::string> datasets = {"things"};
-  std::string middlebury_res = "H";  // F | H | Q
+  MiddleburyRes middlebury_res = MiddleburyRes::H;
+  // A sample that cannot be read or evaluated: stop the run, or report it and go on.
+  OnError on_error = OnError::stop;
 };
 
 // A user's own dataset, declared as data.custom.<name> and named "custom:<name>" wherever a
@@ -215,6 +232,10 @@ void save_config(const Config& cfg, const std::string& path);
 // reference fetch_dataset, eval.datasets as in its evaluate_stereo.py (plus "middlebury").
 const std::vector<std::string>& known_train_datasets();
 const std::vector<std::string>& known_eval_datasets();
+
+// The evaluation set a name means: "middlebury" at `res` is "middlebury_<res>" (F, H or Q);
+// every other name is itself.
+std::string eval_dataset_name(const std::string& name, MiddleburyRes res);
 
 // Every key `section.name` in to_yaml order (the maps are `data.roots`, set as
 // `data.roots.<name>=<path>`, and `data.custom`, set as `data.custom.<name>.<key>=<value>`).

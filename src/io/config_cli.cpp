@@ -71,12 +71,26 @@ std::string yaml_quoted(const std::string& v) {
   return quoted + "\"";
 }
 
+// Records `assignment` as a flag override, after reading it once into a scratch config so
+// that a value the key cannot take fails the parse naming the flag (a range or consistency
+// problem is the config's validation's, once every layer is applied).
+void push_flag_override(ConfigOptions& opts, const std::string& flag,
+                        const std::string& assignment) {
+  try {
+    Config scratch;
+    apply_override(scratch, assignment);
+  } catch (const ConfigError& e) {
+    throw CLI::ValidationError(flag, e.what());
+  }
+  opts.flag_overrides.push_back(assignment);
+}
+
 CLI::Option* add_override(CLI::App& app, ConfigOptions& opts, const std::string& flag,
                           const std::string& key, const std::string& help, bool quote) {
   return app.add_option_function<std::string>(
       flag,
-      [&opts, key, quote](const std::string& v) {
-        opts.flag_overrides.push_back(key + "=" + (quote ? yaml_quoted(v) : v));
+      [&opts, flag, key, quote](const std::string& v) {
+        push_flag_override(opts, flag, key + "=" + (quote ? yaml_quoted(v) : v));
       },
       help + " (" + key + ")");
 }
@@ -91,6 +105,48 @@ CLI::Option* add_key_option(CLI::App& app, ConfigOptions& opts, const std::strin
 CLI::Option* add_key_string_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
                                    const std::string& key, const std::string& help) {
   return add_override(app, opts, flag, key, help, /*quote=*/true)->type_name("FILE");
+}
+
+CLI::Option* add_key_list_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
+                                 const std::string& key, const std::string& help) {
+  return app
+      .add_option_function<std::vector<std::string>>(
+          flag,
+          [&opts, flag, key](const std::vector<std::string>& values) {
+            std::string list;
+            for (const auto& v : values) list += (list.empty() ? "" : ", ") + yaml_quoted(v);
+            push_flag_override(opts, flag, key + "=[" + list + "]");
+          },
+          help + " (" + key + ")")
+      ->delimiter(',')
+      ->type_name("NAME");
+}
+
+void add_evaluation_options(CLI::App& app, ConfigOptions& opts) {
+  add_key_list_option(app, opts, "--dataset", "eval.datasets",
+                      "evaluation sets: things | kitti12 | kitti15 | middlebury | eth3d | "
+                      "custom:<name> of data.custom (repeatable or comma-separated)");
+  add_key_option(app, opts, "--res", "eval.middlebury_res",
+                 "resolution of middlebury: full | half | quarter (or F, H, Q)")
+      ->type_name("RES");
+  add_key_string_option(app, opts, "--root", "data.datasets_root",
+                        "folder holding the datasets under the reference's folder names")
+      ->type_name("DIR");
+  add_key_option(app, opts, "--on-error", "eval.on_error",
+                 "a sample that cannot be read or evaluated: stop | skip")
+      ->type_name("stop|skip");
+}
+
+void refuse_renamed_option(CLI::App& app, const std::string& old_flag, const std::string& new_flag,
+                           const std::string& key) {
+  app.add_option_function<std::string>(
+         old_flag,
+         [old_flag, new_flag, key](const std::string&) {
+           throw CLI::ValidationError(
+               old_flag, "was renamed " + new_flag + " (" + key + "): use " + new_flag + " N");
+         },
+         "")
+      ->group("");  // hidden from the help
 }
 
 void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& group) {

@@ -46,6 +46,19 @@ CLI::Option* add_key_option(CLI::App& app, ConfigOptions& opts, const std::strin
 CLI::Option* add_key_string_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
                                    const std::string& key, const std::string& help);
 
+// The same for a list (--dataset a --dataset b, or --dataset a,b): one override of the whole
+// list, each item quoted.
+CLI::Option* add_key_list_option(CLI::App& app, ConfigOptions& opts, const std::string& flag,
+                                 const std::string& key, const std::string& help);
+
+// The evaluation's flags (defom_eval, defom_sweep): --dataset (eval.datasets), --res
+// (eval.middlebury_res), --root (data.datasets_root) and --on-error (eval.on_error).
+void add_evaluation_options(CLI::App& app, ConfigOptions& opts);
+
+// A flag of an earlier version: given, the parse fails naming the flag that replaced it.
+void refuse_renamed_option(CLI::App& app, const std::string& old_flag, const std::string& new_flag,
+                           const std::string& key);
+
 // The camera section's flags (defom_infer): --calib, --rectify-alpha, --confidence, --lr-tau,
 // --min-depth, --max-depth and --min-confidence set camera.<key>; in `group` of the help.
 void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& group);

@@ -166,21 +166,28 @@ const std::vector<Field>& fields() {
                   "Validation set of training: an evaluation set name or `custom:<name>`; empty "
                   "= the first of eval.datasets (none when that is empty)"),
       DEFOM_FIELD(eval, valid_iters,
-                  "Update iterations in test mode (reference valid_iters; defom_infer's and "
-                  "defom_bench's --iters): >= 1"),
+                  "Update iterations in test mode (reference valid_iters; the --iters of "
+                  "defom_infer, defom_eval and defom_bench): >= 1"),
       DEFOM_FIELD(eval, scale_iters,
                   "The first N of the eval.valid_iters iterations are scale updates (reference "
-                  "scale_iters; defom_infer's and defom_bench's --scale-iters): 0 to "
-                  "eval.valid_iters"),
+                  "scale_iters; the --scale-iters of defom_infer, defom_eval and defom_bench): 0 "
+                  "to eval.valid_iters"),
       DEFOM_FIELD(eval, datasets,
-                  "Evaluation sets: things, kitti12, kitti15, eth3d, middlebury (at "
+                  "Evaluation sets (defom_eval's and defom_sweep's --dataset): things, kitti12, "
+                  "kitti15, eth3d, middlebury (at "
                   "eval.middlebury_res), middlebury_F, middlebury_H, middlebury_Q or "
                   "`custom:<name>`"),
       DEFOM_FIELD(eval, middlebury_res,
-                  "Resolution of the evaluation set middlebury: F, H or Q (full, half, quarter)"),
+                  "Resolution of the evaluation set middlebury (defom_eval's and defom_sweep's "
+                  "--res): F, H or Q "
+                  "(or full, half, quarter; printed as the letter)"),
+      DEFOM_FIELD(eval, on_error,
+                  "A sample that cannot be read or evaluated (defom_eval's and defom_sweep's "
+                  "--on-error): stop (the run fails naming the file) or skip (reported, counted "
+                  "in the JSON, the rest evaluated)"),
       DEFOM_FIELD(data, datasets_root,
                   "Folder holding the datasets under the reference's folder names (relative to "
-                  "the working directory): not empty"),
+                  "the working directory; defom_eval's and defom_sweep's --root): not empty"),
       DEFOM_FIELD(data, roots,
                   "One dataset's folder, set as `data.roots.<name>=<path>`; without an entry (or "
                   "with an empty one) `<datasets_root>/<the reference's folder name>`"),
@@ -211,6 +218,41 @@ const std::vector<Field>& fields() {
   return table;
 }
 #undef DEFOM_FIELD
+
+// The enumerated keys' words (EnumWords): a new enumeration needs its words here and its
+// accessor type in config_schema.h's Accessor.
+#define DEFOM_ENUM_WORDS(E, expected_text, ...)                            \
+  template <>                                                              \
+  const std::vector<std::pair<E, const char*>>& EnumWords<E>::words() {    \
+    static const std::vector<std::pair<E, const char*>> w = {__VA_ARGS__}; \
+    return w;                                                              \
+  }                                                                        \
+  template <>                                                              \
+  const char* EnumWords<E>::expected() {                                   \
+    return expected_text;                                                  \
+  }
+DEFOM_ENUM_WORDS(Precision, "fp32 or bf16", {Precision::fp32, "fp32"}, {Precision::bf16, "bf16"})
+DEFOM_ENUM_WORDS(BnMode, "train, frozen or until_validation", {BnMode::train, "train"},
+                 {BnMode::frozen, "frozen"}, {BnMode::until_validation, "until_validation"})
+DEFOM_ENUM_WORDS(MemoryFormat,
+                 "false (NCHW), true (channels-last) or auto (channels-last on CPUs where it is "
+                 "faster)",
+                 {MemoryFormat::nchw, "false"}, {MemoryFormat::channels_last, "true"},
+                 {MemoryFormat::automatic, "auto"})
+DEFOM_ENUM_WORDS(MiddleburyRes, "F, H or Q (full, half, quarter resolution; or those words)",
+                 {MiddleburyRes::F, "F"}, {MiddleburyRes::H, "H"}, {MiddleburyRes::Q, "Q"},
+                 {MiddleburyRes::F, "full"}, {MiddleburyRes::H, "half"},
+                 {MiddleburyRes::Q, "quarter"})
+DEFOM_ENUM_WORDS(OnError, "stop or skip (report the sample and go on)", {OnError::stop, "stop"},
+                 {OnError::skip, "skip"})
+#undef DEFOM_ENUM_WORDS
+
+template <class E>
+std::string enum_word(E value) {
+  for (const auto& [v, w] : EnumWords<E>::words())
+    if (v == value) return w;
+  return "?";
+}
 
 const std::vector<CustomField>& custom_fields() {
   using C = CustomDatasetConfig;
@@ -451,6 +493,8 @@ std::string format_value(const Config& cfg, const Field& field) {
         using T = std::decay_t<decltype(v)>;
         if constexpr (std::is_same_v<T, std::string>) {
           return format_string(v);
+        } else if constexpr (std::is_enum_v<T>) {
+          return enum_word(v);
         } else if constexpr (std::is_same_v<T, int>) {
           return std::to_string(v);
         } else if constexpr (std::is_same_v<T, double>) {
@@ -494,6 +538,12 @@ std::string format_value(const Config& cfg, const Field& field) {
 }  // namespace config_detail
 
 using namespace config_detail;
+
+std::string to_string(Precision value) { return enum_word(value); }
+std::string to_string(BnMode value) { return enum_word(value); }
+std::string to_string(MemoryFormat value) { return enum_word(value); }
+std::string to_string(MiddleburyRes value) { return enum_word(value); }
+std::string to_string(OnError value) { return enum_word(value); }
 
 std::vector<std::string> config_keys() { return key_candidates(); }
 

@@ -18,7 +18,25 @@ using Accessor =
     std::variant<std::string& (*)(Config&), int& (*)(Config&), double& (*)(Config&),
                  bool& (*)(Config&), std::vector<int>& (*)(Config&),
                  std::vector<double>& (*)(Config&), std::vector<std::string>& (*)(Config&),
-                 StringMap& (*)(Config&), CustomMap& (*)(Config&)>;
+                 StringMap& (*)(Config&), CustomMap& (*)(Config&), Precision& (*)(Config&),
+                 BnMode& (*)(Config&), MemoryFormat& (*)(Config&), MiddleburyRes& (*)(Config&),
+                 OnError& (*)(Config&)>;
+
+// The words of an enumerated key (io/config_schema.cpp): each value's first word is the one
+// printed, later words of the same value are accepted spellings (eval.middlebury_res: half = H);
+// `expected` is what an error says the key must be.
+template <class E>
+struct EnumWords {
+  static const std::vector<std::pair<E, const char*>>& words();
+  static const char* expected();
+};
+// The value `word` names, or false.
+template <class E>
+bool parse_enum_word(const std::string& word, E& out) {
+  for (const auto& [value, w] : EnumWords<E>::words())
+    if (word == w) return out = value, true;
+  return false;
+}
 
 struct Field {
   const char* section;

@@ -187,10 +187,9 @@ std::vector<Problem> check(const Config& cfg) {
   c.positive("model.idepth_scale", m.idepth_scale);
   if (!(m.drop_path_rate >= 0 && m.drop_path_rate < 1))
     c.add("model.drop_path_rate", "must be in [0, 1)");
-  c.one_of<std::string>("model.precision", m.precision, {"fp32", "bf16"}, "must be fp32 or bf16");
-  if (m.winograd && m.precision != "fp32")
-    c.add("model.winograd",
-          "is an fp32 algorithm; with model.precision " + m.precision + " set it to false");
+  if (m.winograd && m.precision != Precision::fp32)
+    c.add("model.winograd", "is an fp32 algorithm; with model.precision " + to_string(m.precision) +
+                                " set it to false");
   if (!m.scale_update && (t.scale_iters > 0 || e.scale_iters > 0))
     c.add("model.scale_update",
           "is false but train.scale_iters = " + std::to_string(t.scale_iters) +
@@ -243,11 +242,6 @@ std::vector<Problem> check(const Config& cfg) {
   }
   c.one_of<std::string>("train.do_flip", t.do_flip, {"", "h", "v"}, "must be \"\" (off), h or v");
   c.positive("train.clip_grad_norm", t.clip_grad_norm);
-  c.one_of<std::string>("train.channels_last", t.channels_last, {"false", "true", "auto"},
-                        "must be false (NCHW), true (channels-last) or auto (channels-last on "
-                        "CPUs where it is faster)");
-  c.one_of<std::string>("train.bn_mode", t.bn_mode, {"train", "frozen", "until_validation"},
-                        "must be train, frozen or until_validation");
   c.at_least("train.num_workers", t.num_workers, 0);
   {
     const std::string& dev = t.device;
@@ -275,8 +269,6 @@ std::vector<Problem> check(const Config& cfg) {
     check_dataset_name(c, "eval.datasets", ds, known_eval_datasets(), d);
   if (!t.val_dataset.empty())
     check_dataset_name(c, "train.val_dataset", t.val_dataset, known_eval_datasets(), d);
-  c.one_of<std::string>("eval.middlebury_res", e.middlebury_res, {"F", "H", "Q"},
-                        "must be F, H or Q (full, half, quarter resolution)");
 
   // data
   if (d.datasets_root.empty()) c.add("data.datasets_root", "must not be empty");
@@ -358,6 +350,10 @@ const std::vector<std::string>& known_eval_datasets() {
                                                  "eth3d",        "middlebury",  "middlebury_F",
                                                  "middlebury_H", "middlebury_Q"};
   return names;
+}
+
+std::string eval_dataset_name(const std::string& name, MiddleburyRes res) {
+  return name == "middlebury" ? "middlebury_" + to_string(res) : name;
 }
 
 void validate(const Config& cfg) {

@@ -172,6 +172,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
                                                     const torch::Tensor& right_in, int iters,
                                                     int scale_iters, bool test_mode, Trace* trace) {
   if (scale_iters > 0 && !scale_update_block) {
+    // A guard of the library call only: validate() refuses such a config (model.scale_update).
     throw std::invalid_argument(
         "this model has no scale update block (model.scale_update: false); "
         "use scale_iters 0");
@@ -183,7 +184,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   auto right = normalize(right_in);
   const int64_t B = left.size(0), h = left.size(2), w = left.size(3);
   const int64_t f = int64_t{1} << cfg.n_downsample;
-  const bool bf16 = cfg.precision == "bf16";
+  const bool bf16 = cfg.precision == Precision::bf16;
   std::optional<AutocastScope> autocast;
   if (bf16) autocast.emplace(true);
   // model.winograd: the encoders' and update blocks' 3x3 convolutions by F(4x4, 3x3), in

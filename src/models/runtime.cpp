@@ -10,23 +10,20 @@
 
 namespace defom::models {
 
-bool use_channels_last(const std::string& setting) {
-  if (setting == "auto") return channels_last_is_faster();
-  if (setting == "true") return true;
-  if (setting == "false") return false;
-  throw std::invalid_argument("train.channels_last must be false, true or auto, got '" + setting +
-                              "'");
+bool use_channels_last(MemoryFormat setting) {
+  return setting == MemoryFormat::automatic ? channels_last_is_faster()
+                                            : setting == MemoryFormat::channels_last;
 }
 
-std::string precision_warning(const std::string& precision) {
-  if (precision != "bf16" || cpu_has_bf16_kernels()) return "";
+std::string precision_warning(Precision precision) {
+  if (precision != Precision::bf16 || cpu_has_bf16_kernels()) return "";
   return "warning: model.precision bf16 on a CPU without AVX-512 (BW/VL/DQ): LibTorch has no "
          "fast bfloat16 convolutions here and falls back to its reference kernels, about 30x "
          "slower than fp32 (the results are still bf16's); use model.precision fp32 on this "
          "machine";
 }
 
-std::string configure_runtime(int threads, const std::string& precision) {
+std::string configure_runtime(int threads, Precision precision) {
   const std::string cpu = cpu_summary();  // throws for a DEFOM_KERNELS this CPU cannot run
   if (const auto w = precision_warning(precision); !w.empty()) std::cerr << w << "\n";
   std::string malloc_note = "system malloc";

@@ -3,6 +3,7 @@
 
 #include <string>
 
+#include "io/config.h"
 #include "models/cpu_features.h"
 
 namespace defom::models {
@@ -17,7 +18,7 @@ namespace defom::models {
 // - DEFOM_KERNELS (models/cpu_features.h) is read and checked here, so that a value this CPU
 //   cannot run stops the binary at start.
 // Returns a one-line description for logs.
-std::string configure_runtime(int threads = 0, const std::string& precision = "fp32");
+std::string configure_runtime(int threads = 0, Precision precision = Precision::fp32);
 
 // Whether LibTorch runs bfloat16 convolutions and matrix products through oneDNN on this CPU:
 // LibTorch 1.13 does so only with AVX-512 BW, VL and DQ (its mkldnn_bf16_device_check, our
@@ -29,10 +30,10 @@ inline bool cpu_has_bf16_kernels() { return host_has(Isa::kAvx512Core); }
 // (preferred_layout(), which a PreferredLayoutScope can force).
 inline bool channels_last_is_faster() { return preferred_layout() == Layout::kChannelsLast; }
 
-// train.channels_last ("false" | "true" | "auto") resolved on this CPU.
-bool use_channels_last(const std::string& setting);
+// train.channels_last (false | true | auto) resolved on this CPU.
+bool use_channels_last(MemoryFormat setting);
 
 // The warning configure_runtime prints for `precision` on this CPU ("" when there is none).
-std::string precision_warning(const std::string& precision);
+std::string precision_warning(Precision precision);
 
 }  // namespace defom::models

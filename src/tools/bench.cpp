@@ -219,7 +219,7 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
   log << "model: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
       << model->count_parameters(true) / 1e6 << "M trainable parameters; " << opts.iters
       << " iterations (" << opts.scale_iters << " scale updates); " << torch::get_num_threads()
-      << " threads; " << cfg.precision << "\n";
+      << " threads; " << to_string(cfg.precision) << "\n";
   std::vector<BenchResult> results;
   for (auto [h, w] : opts.sizes) {
     torch::InferenceMode guard;

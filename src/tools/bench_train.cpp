@@ -30,7 +30,7 @@ struct StepBench {
     models::fill_deterministic(*model);
     if (channels_last) model->to_channels_last();
     model->train();
-    if (opts.bn_mode == "frozen") model->freeze_bn();
+    if (opts.bn_frozen) model->freeze_bn();
     opt = train::make_adamw(model, 2e-4, 1e-5);
   }
 };
@@ -58,15 +58,13 @@ double timed_step(StepBench& b, const StepBatch& x, const TrainBenchOptions& o,
 // Whether the step of `cfg` and `opts` is the direct NCHW fp32 one (what --vs-direct compares
 // with).
 bool is_direct_fp32_nchw(const ModelConfig& cfg, const TrainBenchOptions& opts) {
-  return !opts.channels_last && cfg.precision == "fp32" && !cfg.winograd;
+  return !opts.channels_last && cfg.precision == Precision::fp32 && !cfg.winograd;
 }
 
 }  // namespace
 
 TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOptions& opts,
                                      std::ostream& log) {
-  if (opts.bn_mode != "train" && opts.bn_mode != "frozen")
-    throw std::invalid_argument("--train: bn_mode must be train or frozen, got " + opts.bn_mode);
   if (opts.repeats < 1) throw std::invalid_argument("--train: --repeats must be at least 1");
   StepBench bench(cfg, opts, opts.channels_last);
   auto& model = bench.model;
@@ -77,15 +75,15 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
   std::unique_ptr<StepBench> direct;
   if (compare) {
     ModelConfig direct_cfg = cfg;
-    direct_cfg.precision = "fp32";
+    direct_cfg.precision = Precision::fp32;
     direct_cfg.winograd = false;
     direct = std::make_unique<StepBench>(direct_cfg, opts, /*channels_last=*/false);
   }
   log << std::fixed << "training step: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
       << model->count_parameters(true) / 1e6 << "M trainable parameters; batch " << opts.batch
       << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("
-      << opts.scale_iters << " scale updates); BatchNorm " << opts.bn_mode << "; "
-      << (opts.channels_last ? "channels-last" : "NCHW") << "; " << cfg.precision
+      << opts.scale_iters << " scale updates); BatchNorm " << (opts.bn_frozen ? "frozen" : "trains")
+      << "; " << (opts.channels_last ? "channels-last" : "NCHW") << "; " << to_string(cfg.precision)
       << (cfg.winograd && !opts.channels_last ? " (Winograd 3x3 convolutions)" : "") << "; "
       << torch::get_num_threads() << " threads"
       << (compare ? "; alternating with the direct NCHW fp32 step" : "") << "\n";

@@ -16,8 +16,8 @@ struct TrainBenchOptions {
   int iters = 18, scale_iters = 8;               // train_iters / scale_iters
   int warmup = 1, repeats = 3;                   // untimed, timed steps
   bool channels_last = false;                    // train.channels_last
-  std::string bn_mode = "train";                 // train | frozen (train.bn_mode)
-  bool measure_peak = true;                      // time the reference convolution too
+  bool bn_frozen = false;    // BatchNorm in eval mode (train.bn_mode at a run's first step)
+  bool measure_peak = true;  // time the reference convolution too
   int top_ops = 0;  // > 0: profile one more step (forward and backward) and print its top ops
   // Also time the same step with direct NCHW fp32 convolutions (no Winograd, no bf16), its steps
   // alternating with this one's, and print the speed-up: a ratio measured in one run.

@@ -15,6 +15,8 @@
 #include "infer/predictor.h"
 #include "train/trainer.h"
 #include "util/atomic_file.h"
+#include "util/clock.h"
+#include "util/strings.h"
 
 namespace defom::train {
 
@@ -25,11 +27,7 @@ namespace {
 // Keys the sweep sets itself: every variant trains into its own folder under <out>.
 const std::vector<std::string> kOwnedKeys = {"train.name", "train.checkpoint_dir", "train.log_dir"};
 
-std::string trim(const std::string& s) {
-  const auto b = s.find_first_not_of(" \t");
-  if (b == std::string::npos) return "";
-  return s.substr(b, s.find_last_not_of(" \t") - b + 1);
-}
+using util::trim;
 
 std::string key_of(const std::string& assignment) {
   return trim(assignment.substr(0, assignment.find('=')));
@@ -76,8 +74,13 @@ std::string timing_path(const TrainingSweepOptions& opts, const Variant& v) {
   return (fs::path(opts.out) / "variants" / (v.name + ".train.json")).string();
 }
 
-std::vector<std::string> requested_datasets(const TrainingSweepOptions& opts, const Config& cfg) {
-  return opts.datasets.empty() ? cfg.eval.datasets : opts.datasets;
+// What a variant's weights depend on: its configuration but the evaluation's sections (eval,
+// camera), which only decide how the trained weights are scored (and what training validation
+// logs).
+Config training_part(Config cfg) {
+  cfg.eval = EvalConfig();
+  cfg.camera = CameraConfig();
+  return cfg;
 }
 
 // A finished variant's result when it is still valid for this configuration; null when there is
@@ -88,16 +91,17 @@ nlohmann::json finished_result(const TrainingSweepOptions& opts, const Variant& 
   if (!fs::exists(path)) return nullptr;
   auto doc = read_json(path);
   if (doc.contains("error")) return nullptr;
-  const std::string yaml = to_yaml(v.config);
-  if (doc.value("config_yaml", std::string()) != yaml) {
+  Config made;
+  apply_yaml_text(made, doc.value("config_yaml", std::string()), path + " (config_yaml)");
+  const std::string made_training = to_yaml(training_part(made));
+  const std::string training = to_yaml(training_part(v.config));
+  if (made_training != training) {
     throw std::invalid_argument(
         "variant " + v.name + ": " + path + " was made with another configuration (" +
-        first_difference(doc.value("config_yaml", std::string()), yaml) +
-        "): remove it and checkpoints/" + v.name + "/, or use another --out");
+        first_difference(made_training, training) + "): remove it and checkpoints/" + v.name +
+        "/, or use another --out");
   }
-  if (doc.value("datasets_requested", nlohmann::json()) !=
-      nlohmann::json(requested_datasets(opts, v.config)))
-    return nullptr;  // same training, other evaluation: evaluate again
+  if (made != v.config) return nullptr;  // same training, other evaluation: evaluate again
   return doc;
 }
 
@@ -108,12 +112,13 @@ void check_same_experiment(const TrainingSweepOptions& opts, const Variant& v) {
   const auto saved_config =
       fs::path(v.config.train.checkpoint_dir) / v.config.train.name / "config.yaml";
   if (!fs::exists(saved_config)) return;
-  const Config before = load_config({saved_config.string()}, {});
-  if (before != v.config) {
-    throw std::invalid_argument("variant " + v.name + ": " + saved_config.parent_path().string() +
-                                " was trained with another configuration (" +
-                                first_difference(to_yaml(before), to_yaml(v.config)) +
-                                "): remove it, or use another --out");
+  const Config before = training_part(load_config({saved_config.string()}, {}));
+  if (before != training_part(v.config)) {
+    throw std::invalid_argument(
+        "variant " + v.name + ": " + saved_config.parent_path().string() +
+        " was trained with another configuration (" +
+        first_difference(to_yaml(before), to_yaml(training_part(v.config))) +
+        "): remove it, or use another --out");
   }
 }
 
@@ -131,13 +136,13 @@ bool train_variant(const TrainingSweepOptions& opts, const Variant& v, std::ostr
   }
   topts.resume = fs::exists(latest);
   if (topts.resume) log << "variant " << v.name << ": resuming " << latest.string() << "\n";
-  const auto t0 = std::chrono::steady_clock::now();
+  const double t0 = util::monotonic_seconds();
   int64_t reached = 0;
   {
     Trainer trainer(v.config, topts);
     reached = trainer.run();
   }
-  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double secs = util::monotonic_seconds() - t0;
   // Training time over the sessions of a resumed run (a killed session's part is not counted).
   nlohmann::json timing = {{"seconds", 0.0}, {"sessions", 0}};
   if (fs::exists(timing_path(opts, v))) timing = read_json(timing_path(opts, v));
@@ -154,12 +159,8 @@ nlohmann::json evaluate_variant(const TrainingSweepOptions& opts, const Variant&
   infer::PredictorOptions popts;
   popts.ckpt =
       (fs::path(cfg.train.checkpoint_dir) / cfg.train.name / (cfg.train.name + ".pth")).string();
-  popts.iters = cfg.eval.valid_iters;
-  popts.scale_iters = std::min(cfg.model.scale_update ? cfg.eval.scale_iters : 0, popts.iters);
-  infer::Predictor predictor(cfg.model, popts);
+  infer::Predictor predictor(cfg, popts);
   eval::EvalRunOptions ropts;
-  ropts.datasets = requested_datasets(opts, cfg);
-  ropts.res = eval::parse_middlebury_res(opts.res.empty() ? cfg.eval.middlebury_res : opts.res);
   ropts.evaluate = opts.evaluate;
   ropts.time_forward = opts.time_forward;
   auto doc = eval::run_evaluation(predictor, cfg, ropts, log);
@@ -394,7 +395,6 @@ nlohmann::json run_training_sweep(const TrainingSweepOptions& opts, std::ostream
     doc["grid_order"] = nlohmann::json::array();
     for (const auto& kv : v.grid) doc["grid_order"].push_back(kv.first);
     doc["config_yaml"] = to_yaml(v.config);
-    doc["datasets_requested"] = requested_datasets(opts, v.config);
     util::write_file_atomic(result_path(opts, v), doc.dump(2) + "\n");
     write_table(opts, variants);
   }

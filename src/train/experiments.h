@@ -55,9 +55,9 @@ struct TrainingSweepOptions {
   std::vector<GridAxis> grid;          // --grid, in order (the first varies slowest)
   std::vector<std::string> overrides;  // --set, shared by every variant (the budget, the data)
   std::string out;                     // the sweep's folder
-  std::vector<std::string> datasets;   // evaluation datasets; empty: each variant's eval.datasets
-  std::string res;                     // Middlebury F|H|Q; empty: each variant's config
-  eval::EvaluateOptions evaluate;      // limit, on-error, ... (log is the sweep's)
+  // The evaluation (datasets, resolution, iterations, on-error) is each variant's eval section
+  // after the overrides (defom_sweep's --dataset, --res, --on-error write eval.* keys).
+  eval::EvaluateOptions evaluate;      // limit, save_dir (log is the sweep's)
   bool time_forward = false;           // also time one 960x540 forward per variant
   int rank = 0, world = 1;             // this process takes variants k % world == rank
   bool stop_on_variant_error = false;  // false: a failing variant is reported, the rest run

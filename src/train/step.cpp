@@ -6,6 +6,11 @@
 
 namespace defom::train {
 
+bool batch_norm_frozen_at(const TrainConfig& train, int64_t step) {
+  return train.bn_mode == BnMode::frozen ||
+         (train.bn_mode == BnMode::until_validation && step >= train.val_freq);
+}
+
 std::unique_ptr<torch::optim::AdamW> make_adamw(const models::DEFOMStereo& model, double lr,
                                                 double wdecay) {
   auto opts = torch::optim::AdamWOptions(lr).weight_decay(wdecay).eps(1e-8).betas({0.9, 0.999});

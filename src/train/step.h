@@ -8,6 +8,7 @@
 #include <memory>
 #include <vector>
 
+#include "io/config.h"
 #include "models/defom_stereo.h"
 #include "train/loss.h"
 
@@ -40,6 +41,11 @@ using GradientHook = std::function<void(const std::vector<torch::Tensor>& params
 struct StepTimes {
   double forward = 0, loss = 0, backward = 0, optimizer = 0;  // optimizer: hook, clip, AdamW
 };
+
+// train.bn_mode at global step `step`: whether the context encoder's BatchNorm layers are in
+// eval mode (frozen: always; until_validation: from the first validation, step val_freq, on;
+// train: never).
+bool batch_norm_frozen_at(const TrainConfig& train, int64_t step);
 
 // Runs one step at learning rate `lr`. The model must already be in train mode with its
 // BatchNorm frozen as the caller wants it. Throws std::runtime_error if the loss or the

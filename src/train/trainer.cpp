@@ -18,6 +18,7 @@
 #include "train/distributed.h"
 #include "train/schedule.h"
 #include "util/atomic_file.h"
+#include "util/clock.h"
 #include "util/run_log.h"
 #include "util/tfevents.h"
 
@@ -177,7 +178,8 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
       << (cfg_.model.uses_dav2() ? "" : " (no DAv2: RAFT-Stereo baseline)") << ", " << std::fixed
       << std::setprecision(2) << model_->count_parameters(true) / 1e6 << "M trainable parameters ("
       << model_->count_parameters(false) / 1e6 << "M total); "
-      << (model_->channels_last ? "channels-last" : "NCHW") << ", " << cfg_.model.precision
+      << (model_->channels_last ? "channels-last" : "NCHW") << ", "
+      << to_string(cfg_.model.precision)
       << (cfg_.model.winograd && !model_->channels_last ? " (Winograd 3x3 convolutions)" : "")
       << "\n";
 }
@@ -318,7 +320,7 @@ int64_t Trainer::run() {
   }
   lopts.start_epoch = loader_epoch_;
   lopts.start_batch = loader_batch_;
-  lopts.on_error = data::OnError::Skip;
+  lopts.on_error = OnError::skip;
   lopts.warn = [&log](const std::string& m) { log << "warning: " << m << "\n"; };
   data::Loader loader(opts_.dataset, lopts);
   log << "training on " << opts_.dataset->name() << ": " << opts_.dataset->size() << " samples, "
@@ -342,9 +344,7 @@ int64_t Trainer::run() {
   const torch::Device device(tc.device);
   // BatchNorm (train.bn_mode): frozen layers stay in eval mode; training ones normalise with the
   // global batch, SyncBatchNorm over the ranks as in the authors' distributed runs.
-  auto bn_frozen_at = [&tc](int64_t step) {
-    return tc.bn_mode == "frozen" || (tc.bn_mode == "until_validation" && step >= tc.val_freq);
-  };
+  auto bn_frozen_at = [&tc](int64_t step) { return batch_norm_frozen_at(tc, step); };
   auto set_train_mode = [&](int64_t step) {
     model_->train();
     if (bn_frozen_at(step)) model_->freeze_bn();
@@ -355,7 +355,7 @@ int64_t Trainer::run() {
       << (bn_frozen ? "frozen"
           : dist    ? "trains (SyncBatchNorm)"
                     : "trains")
-      << " (train.bn_mode " << tc.bn_mode << ")\n";
+      << " (train.bn_mode " << to_string(tc.bn_mode) << ")\n";
   GradientHook average_gradients;
   if (dist) {
     average_gradients = [dist](const std::vector<torch::Tensor>& params) {
@@ -385,8 +385,8 @@ int64_t Trainer::run() {
         // until_validation: frozen from the first validation on, with or without a validation set.
         bn_frozen = bn_frozen_at(step_);
         set_train_mode(step_);
-        log << "BatchNorm frozen from step " << step_ << " on (train.bn_mode " << tc.bn_mode
-            << ")\n";
+        log << "BatchNorm frozen from step " << step_ << " on (train.bn_mode "
+            << to_string(tc.bn_mode) << ")\n";
       }
       stats = train_step(model_, *opt_, batch->left.to(device), batch->right.to(device),
                          batch->disp.to(device), batch->valid.to(device), tc.train_iters,
@@ -445,12 +445,11 @@ int64_t Trainer::run() {
       eo.log = &log;
       eo.per_image_lines = false;
       if (dist) eo.shard = validation_shard(*dist, step_);
-      const auto t0 = std::chrono::steady_clock::now();
+      const double t0 = util::monotonic_seconds();
       const auto summary =
           eval::evaluate_dataset(predictor, *opts_.validation, opts_.validation_protocol, eo)
               .accumulator.summary();
-      const double secs =
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      const double secs = util::monotonic_seconds() - t0;
       if (main) {
         nlohmann::json rec = {
             {"step", step_}, {"validation", summary.to_json()}, {"validation_s", secs}};

@@ -29,6 +29,18 @@ Args baseline() {
           "--no-peak",     "--nchw"};
 }
 
+// The same for --train: the training iterations are train.train_iters / train.scale_iters.
+Args train_baseline() {
+  return {"--set",     "model.use_defom_context=false",
+          "--set",     "model.use_defom_feature=false",
+          "--set",     "model.depth_init=false",
+          "--set",     "model.scale_update=false",
+          "--set",     "train.scale_iters=0",
+          "--set",     "train.train_iters=1",
+          "--set",     "eval.scale_iters=0",
+          "--no-peak", "--nchw"};
+}
+
 // The GFLOP of the "<H>x<W> (batch B): ... s per forward, G GFLOP, ..." line; -1 when absent.
 double gflop_of(const std::string& out, const std::string& size, int batch) {
   const std::regex re(size + " \\(batch " + std::to_string(batch) +
@@ -78,11 +90,17 @@ TEST(CliBench, ForwardReportsEverySizeAndStage) {
 }
 
 TEST(CliBench, TrainingStepReportsItsPhases) {
-  const ProcResult r = run_binary(
-      "defom_bench", baseline() + Args{"--train", "--size", "32x64", "--batch", "1", "--warmup",
-                                       "1", "--repeats", "1", "--set", "train.bn_mode=frozen"});
+  const Args step = train_baseline() + Args{"--train",  "--size", "32x64",     "--batch", "1",
+                                            "--warmup", "1",      "--repeats", "1"};
+  const auto runs =
+      run_binaries({{"defom_bench", step + Args{"--set", "train.bn_mode=frozen"}},
+                    {"defom_bench", step + Args{"--set", "train.bn_mode=until_validation"}}});
+  // until_validation: the steps timed are a run's first ones, before its first validation.
+  EXPECT_EQ(runs[1].exit_code, 0) << runs[1].describe();
+  EXPECT_TRUE(Contains(runs[1].out, "; BatchNorm trains; NCHW;")) << runs[1].describe();
+  const ProcResult& r = runs[0];
   ASSERT_EQ(r.exit_code, 0) << r.describe();
-  // --iters / --scale-iters count as the training iterations here.
+  // The training step runs train.train_iters / train.scale_iters.
   EXPECT_TRUE(Contains(r.out,
                        "training step: vits, 11.11M trainable parameters; batch 1, crop "
                        "32x64, 1 iterations (0 scale updates); BatchNorm frozen; NCHW;"))
@@ -99,9 +117,9 @@ TEST(CliBench, TrainingStepReportsItsPhases) {
 // --vs-direct: the same step with direct NCHW fp32 convolutions alternates with this one's in
 // the same process; the speed-up printed is the ratio of the two means printed.
 TEST(CliBench, TrainingStepAgainstTheDirectStepOfTheSameRun) {
-  const Args tiny =
-      baseline() + Args{"--train", "--size",    "32x64", "--batch",   "1",          "--warmup",
-                        "1",       "--repeats", "2",     "--no-peak", "--vs-direct"};
+  const Args tiny = train_baseline() + Args{"--train", "--size",    "32x64",      "--batch",
+                                            "1",       "--warmup",  "1",          "--repeats",
+                                            "2",       "--no-peak", "--vs-direct"};
   const auto runs = run_binaries(
       {{"defom_bench", tiny + Args{"--channels-last"}}, {"defom_bench", tiny + Args{"--nchw"}}});
   const ProcResult& r = runs[0];
@@ -157,6 +175,8 @@ TEST(CliBench, RefusalsNameTheProblem) {
        "dataset root not found: " + tmp.file("no")},
       {b, baseline() + Args{"--sizes", "32x32"}, "--sizes"},
       {b, baseline() + Args{"--vs-direct"}, "--vs-direct requires --train"},
+      // --iters is eval.valid_iters: the training step's iterations are train.* keys.
+      {b, baseline() + Args{"--train"}, "use --set train.train_iters=N"},
   });
 }
 

@@ -125,14 +125,14 @@ TEST(CliEval, IterationsLimitAndACustomListDatasetBesideThings) {
   const auto runs =
       run_binaries({{"defom_eval", tiny_eval() + Args{"--dataset", "things,custom:mine", "--set",
                                                       "data.custom.mine.list=" + list, "--set",
-                                                      "data.custom.mine.disparity=pfm",
-                                                      "--valid-iters", "1", "--json", json}},
+                                                      "data.custom.mine.disparity=pfm", "--iters",
+                                                      "1", "--json", json}},
                     {"defom_eval", tiny_eval() + Args{"--dataset", "things", "--limit", "1",
                                                       "--json", limited}}});
   ASSERT_EQ(runs[0].exit_code, 0) << runs[0].describe();
   auto doc = read_json(json);
   ASSERT_TRUE(doc.contains("datasets")) << doc.dump(1);
-  EXPECT_EQ(doc["model"]["iters"], 1);  // --valid-iters over the config's 2
+  EXPECT_EQ(doc["model"]["iters"], 1);  // --iters over the config's 2
   EXPECT_EQ(doc["dataset_order"], nlohmann::json::array({"things", "custom:mine"}));
   const auto& t = doc["datasets"]["things"];
   const auto& c = doc["datasets"]["custom:mine"];
@@ -229,7 +229,8 @@ TEST(CliEval, RefusalsNameTheProblem) {
   expect_refusals({
       // The dataset: unknown, or its root missing.
       {e, tiny_eval() + Args{"--dataset", "flyingthings"},
-       "defom_eval: error: unknown evaluation dataset \"flyingthings\" (expected things, kitti12"},
+       "eval.datasets = [flyingthings] (set at override 'eval.datasets=[\"flyingthings\"]'): "
+       "unknown dataset 'flyingthings' (did you mean 'things'?)"},
       {e,
        Args{"--config", no_roots, "--fill-deterministic", "--dataset", "things", "--root",
             tmp.file("nowhere")},
@@ -248,8 +249,13 @@ TEST(CliEval, RefusalsNameTheProblem) {
       {e, Args{"--config", shared_set().config, "--dataset", "things", "--ckpt", tmp.file("w.pth")},
        tmp.file("w.pth")},
       // Values and flags.
-      {e, tiny_eval() + Args{"--res", "eighth"}, "--res 'eighth': expected full, half or quarter"},
-      {e, tiny_eval() + Args{"--on-error", "ignore"}, "--on-error"},
+      {e, tiny_eval() + Args{"--res", "eighth"},
+       "--res: override 'eval.middlebury_res=eighth': 'eval.middlebury_res' must be F, H or Q"},
+      {e, tiny_eval() + Args{"--on-error", "ignore"},
+       "--on-error: override 'eval.on_error=ignore': 'eval.on_error' must be stop or skip"},
+      // Flags of an earlier version name their replacement.
+      {e, tiny_eval() + Args{"--valid-iters", "4"},
+       "--valid-iters: was renamed --iters (eval.valid_iters)"},
       {e, tiny_eval() + Args{"--frobnicate"}, "--frobnicate"},
       {e, Args{"--sweep-table", tmp.file("none.json")}, "--sweep-table: cannot read "},
   });
@@ -282,7 +288,12 @@ TEST(CliEval, PrintConfigAndHelp) {
   const auto runs = defom::testing::run_binaries(
       {{"defom_eval",
         {"--config", shared_set().config, "--set", "eval.valid_iters=5", "--print-config"}},
-       {"defom_eval", {"--help"}}});
+       {"defom_eval", {"--help"}},
+       // Every flag that decides the evaluation writes a key: --print-config shows them.
+       {"defom_eval",
+        {"--config", shared_set().config, "--dataset", "kitti15", "--dataset", "custom:x", "--set",
+         "data.custom.x.list=x.txt", "--res", "quarter", "--root", "/data/sets", "--on-error",
+         "skip", "--iters", "6", "--scale-iters", "0", "--print-config"}}});
   ProcResult r = runs[0];
   EXPECT_EQ(r.exit_code, 0) << r.describe();
   EXPECT_TRUE(Contains(r.out, "valid_iters: 5")) << r.describe();
@@ -291,4 +302,11 @@ TEST(CliEval, PrintConfigAndHelp) {
   EXPECT_EQ(r.exit_code, 0) << r.describe();
   for (const char* flag : {"--dataset", "--sweep", "--sweep-table", "--submit", "--save-dir"})
     EXPECT_TRUE(Contains(r.out, flag)) << flag;
+  EXPECT_FALSE(Contains(r.out, "--valid-iters")) << "a renamed flag is not offered";
+  r = runs[2];
+  EXPECT_EQ(r.exit_code, 0) << r.describe();
+  for (const char* line :
+       {"  valid_iters: 6\n", "  scale_iters: 0\n", "  datasets: [kitti15, \"custom:x\"]\n",
+        "  middlebury_res: Q\n", "  on_error: skip\n", "  datasets_root: /data/sets\n"})
+    EXPECT_TRUE(Contains(r.out, line)) << line << r.describe();
 }

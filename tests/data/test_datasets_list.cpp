@@ -318,7 +318,7 @@ TEST(Middlebury, MiddEval3TrainingEvaluationAndTest) {
   std::vector<std::string> warnings;
   DatasetOptions opts;
   opts.evaluation = true;
-  opts.middlebury_res = "H";
+  opts.middlebury_res = defom::MiddleburyRes::H;
   opts.warn = [&](const std::string& w) { warnings.push_back(w); };
   DataConfig data;
   data.datasets_root = t.root();

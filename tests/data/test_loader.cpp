@@ -288,7 +288,7 @@ TEST(Loader, SkipModeWarnsCountsAndSubstitutes) {
   std::vector<Batch> ref;
   for (int workers : {0, 2}) {
     LoaderOptions o = small_options(workers);
-    o.on_error = OnError::Skip;
+    o.on_error = defom::OnError::skip;
     o.num_epochs = 1;
     auto warnings = std::make_shared<std::vector<std::string>>();
     auto mu = std::make_shared<std::mutex>();
@@ -318,9 +318,6 @@ TEST(Loader, SkipModeWarnsCountsAndSubstitutes) {
       for (size_t i = 0; i < got.size(); ++i) expect_same(got[i], ref[i]);  // deterministic
     }
   }
-  EXPECT_EQ(parse_on_error("skip"), OnError::Skip);
-  EXPECT_EQ(parse_on_error("stop"), OnError::Stop);
-  EXPECT_THROW(parse_on_error("ignore"), std::invalid_argument);
 }
 
 TEST(Loader, EvaluationModeKeepsOrderAndSizes) {

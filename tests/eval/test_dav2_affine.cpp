@@ -313,8 +313,8 @@ TEST_F(Dav2Model, RunOnTinyDatasetsMatchesIndependentFit) {
 
   Config cfg;
   cfg.data.datasets_root = t.root();
+  cfg.eval.datasets = {"eth3d", "kitti15"};
   Dav2RunOptions o;
-  o.datasets = {"eth3d", "kitti15"};
   o.save_dir = t.path("out");
   o.json_out = t.path("out/dav2.json");
   std::ostringstream log;

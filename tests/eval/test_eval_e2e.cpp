@@ -18,6 +18,7 @@
 #include "data/datasets_test_util.h"
 #include "eval/eval_cli.h"
 #include "eval/submission.h"
+#include "infer/predictor_test_util.h"
 #include "io/formats.h"
 
 namespace fs = std::filesystem;
@@ -97,9 +98,8 @@ class EvalTrees : public ::testing::Test {
     tree_ = std::make_unique<TempTree>();
     infer::PredictorOptions po;
     po.fill_deterministic = true;
-    po.iters = 2;
-    po.scale_iters = 0;
-    predictor_ = std::make_unique<infer::Predictor>(baseline_model(), po);
+    predictor_ = std::make_unique<infer::Predictor>(
+        defom::testing::predictor_config(baseline_model(), 2, 0), po);
     build();
   }
   static void TearDownTestSuite() {
@@ -257,10 +257,12 @@ class EvalTrees : public ::testing::Test {
          64, 94, 91);
   }
 
-  static Config config() {
+  // eval.datasets: the sets evaluated (eval.middlebury_res is the default H).
+  static Config config(const std::vector<std::string>& datasets = {}) {
     Config cfg;
     cfg.model = baseline_model();
     cfg.data.datasets_root = tree_->root();
+    cfg.eval.datasets = datasets;
     return cfg;
   }
 
@@ -285,13 +287,12 @@ std::string slurp(const std::string& path) {
 TEST_F(EvalTrees, EveryDatasetMatchesIndependentMetrics) {
   const std::string save = tree_->path("out/eval");
   EvalRunOptions ro;
-  ro.datasets = {"things", "kitti12", "kitti15", "middlebury", "eth3d"};
-  ro.res = "H";
   ro.json_out = tree_->path("out/eval.json");
   ro.evaluate.save_dir = save;
   std::ostringstream log;
   ro.evaluate.log = &log;
-  const auto doc = run_evaluation(*predictor_, config(), ro, log);
+  const auto doc = run_evaluation(
+      *predictor_, config({"things", "kitti12", "kitti15", "middlebury", "eth3d"}), ro, log);
 
   // The JSON file holds the returned document.
   EXPECT_EQ(nlohmann::json::parse(slurp(ro.json_out)), doc);
@@ -387,11 +388,9 @@ TEST_F(EvalTrees, EveryDatasetMatchesIndependentMetrics) {
 
 TEST_F(EvalTrees, MiddleburyInDetailRegions) {
   EvalRunOptions ro;
-  ro.datasets = {"middlebury"};
-  ro.res = "H";
   ro.evaluate.indetail = true;
   std::ostringstream log;
-  const auto doc = run_evaluation(*predictor_, config(), ro, log);
+  const auto doc = run_evaluation(*predictor_, config({"middlebury"}), ro, log);
   const auto& regions = doc["datasets"]["middlebury_H"]["regions"];
   ASSERT_TRUE(regions.contains("occ"));
   ASSERT_TRUE(regions.contains("noc"));
@@ -421,14 +420,12 @@ TEST_F(EvalTrees, MiddleburyInDetailRegions) {
 
 TEST_F(EvalTrees, SubmissionsReadBack) {
   SubmitRunOptions so;
-  so.datasets = {"kitti15", "middlebury", "eth3d"};
-  so.res = "H";
   so.out_dir = tree_->path("out/submit");
   so.method = "MyNet";
   so.middlebury_training = true;
   so.json_out = tree_->path("out/submit.json");
   std::ostringstream log;
-  const auto doc = run_submission(*predictor_, config(), so, log);
+  const auto doc = run_submission(*predictor_, config({"kitti15", "middlebury", "eth3d"}), so, log);
   EXPECT_EQ(nlohmann::json::parse(slurp(so.json_out)), doc);
 
   // KITTI 2015: the testing split only, 16-bit PNGs of round(256 d).
@@ -485,22 +482,17 @@ TEST_F(EvalTrees, SubmissionsReadBack) {
 
   // KITTI 2012 elsewhere; both KITTI sets into one folder are refused.
   SubmitRunOptions k12 = so;
-  k12.datasets = {"kitti12"};
   k12.out_dir = tree_->path("out/submit12");
   k12.json_out.clear();
-  run_submission(*predictor_, config(), k12, log);
+  run_submission(*predictor_, config({"kitti12"}), k12, log);
   EXPECT_TRUE(fs::exists(k12.out_dir + "/disp_0/000000_10.png"));
-  SubmitRunOptions both = k12;
-  both.datasets = {"kitti12", "kitti15"};
-  EXPECT_THROW(run_submission(*predictor_, config(), both, log), std::invalid_argument);
-  SubmitRunOptions things = k12;
-  things.datasets = {"things"};
-  EXPECT_THROW(run_submission(*predictor_, config(), things, log), std::invalid_argument);
+  EXPECT_THROW(run_submission(*predictor_, config({"kitti12", "kitti15"}), k12, log),
+               std::invalid_argument);
+  EXPECT_THROW(run_submission(*predictor_, config({"things"}), k12, log), std::invalid_argument);
 }
 
 TEST_F(EvalTrees, TimesASyntheticForward) {
   EvalRunOptions ro;
-  ro.datasets = {};
   ro.time_forward = true;
   ro.time_h = 40;  // the CLI uses 540x960; small here to stay fast
   ro.time_w = 70;

@@ -1,5 +1,5 @@
 // Bad dataset input at evaluation time: a truncated ground-truth PNG and a vanished image are
-// reported by file and skipped (stop_on_error false, `defom_eval --on-error skip`) or stop the
+// reported by file and skipped (eval.on_error skip, `defom_eval --on-error skip`) or stop the
 // run with the file's name (the default).
 #include <gtest/gtest.h>
 
@@ -49,7 +49,7 @@ TEST_F(EvalOnError, SkipReportsEachBadFileAndEvaluatesTheRest) {
   std::ostringstream log;
   EvaluateOptions o;
   o.log = &log;
-  o.stop_on_error = false;
+  o.on_error = defom::OnError::skip;
   const auto r = evaluate_dataset(*predictor_, *dataset_, kitti_protocol("2015"), o);
   EXPECT_EQ(r.errors, 2);
   const std::string text = log.str();
@@ -60,7 +60,7 @@ TEST_F(EvalOnError, SkipReportsEachBadFileAndEvaluatesTheRest) {
 
 TEST_F(EvalOnError, StopNamesTheFirstBadFile) {
   EvaluateOptions o;
-  o.stop_on_error = true;
+  o.on_error = defom::OnError::stop;
   try {
     evaluate_dataset(*predictor_, *dataset_, kitti_protocol("2015"), o);
     FAIL() << "a truncated ground truth must stop the evaluation";

@@ -12,6 +12,7 @@
 
 #include "data/datasets.h"
 #include "eval/evaluate.h"
+#include "infer/predictor_test_util.h"
 #include "io/formats.h"
 #include "test_util.h"
 
@@ -70,11 +71,9 @@ void expect_ranks_equal_single_process(const CustomDatasetConfig& c) {
   const eval::Protocol protocol = eval::custom_protocol("custom:s", c);
   infer::PredictorOptions po;
   po.fill_deterministic = true;
-  po.iters = 2;
-  po.scale_iters = 0;
-  infer::Predictor predictor(baseline_model(), po);
+  infer::Predictor predictor(defom::testing::predictor_config(baseline_model(), 2, 0), po);
   eval::EvaluateOptions opts;
-  opts.stop_on_error = false;
+  opts.on_error = OnError::skip;
   const auto single = eval::evaluate_dataset(predictor, *ds, protocol, opts);
   ASSERT_EQ(single.errors, 1);
   ASSERT_EQ(single.accumulator.images().size(), 3u);
@@ -158,6 +157,7 @@ TEST(EvalSharded, CustomProtocolDefaultsFollowTheSparseFlag) {
   DataConfig d;
   d.custom["k"] = c;
   EXPECT_EQ(eval::protocol_for_dataset("custom:k", d).display_name, "custom:k");
-  EXPECT_EQ(eval::protocol_for_dataset("middlebury", d, "Q").display_name, "MiddleburyQ");
+  EXPECT_EQ(eval::protocol_for_dataset("middlebury", d, MiddleburyRes::Q).display_name,
+            "MiddleburyQ");
   EXPECT_THROW(eval::protocol_for_dataset("custom:x", d), std::invalid_argument);
 }

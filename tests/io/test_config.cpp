@@ -67,7 +67,7 @@ TEST(ConfigDefaults, EqualTheReference) {
   EXPECT_EQ(c.train.num_steps, 200000);
   EXPECT_EQ(c.train.image_size, (std::vector<int>{320, 736}));
   EXPECT_DOUBLE_EQ(c.train.clip_grad_norm, 1.0);
-  EXPECT_EQ(c.train.bn_mode, "train");  // the authors' runs train BatchNorm
+  EXPECT_EQ(defom::to_string(c.train.bn_mode), "train");  // the authors' runs train BatchNorm
   EXPECT_EQ(c.train.train_datasets, (std::vector<std::string>{"sceneflow"}));
   EXPECT_EQ(c.train.train_folds, (std::vector<int>{1}));
   EXPECT_EQ(c.train.spatial_scale, (std::vector<double>{-0.2, 0.4}));
@@ -230,7 +230,7 @@ TEST(ConfigOverride, SyntaxErrorsNameTheOverride) {
     Config d = c;
     defom::apply_override(d, std::string("train.channels_last=") + v);
     EXPECT_NO_THROW(defom::validate(d)) << v;
-    EXPECT_EQ(d.train.channels_last, v);
+    EXPECT_EQ(defom::to_string(d.train.channels_last), v);
   }
   msg = error_of([&] {
     Config d = c;
@@ -239,6 +239,40 @@ TEST(ConfigOverride, SyntaxErrorsNameTheOverride) {
   });
   EXPECT_CONTAINS(msg, "train.channels_last");
   EXPECT_CONTAINS(msg, "false (NCHW), true (channels-last) or auto");
+
+  // The enumerated keys are read once, as the config loads: a word they do not take is an
+  // error there naming the key, the words and the nearest one.
+  msg = error_of([&] {
+    Config d = c;
+    defom::apply_override(d, "train.bn_mode=froze");
+  });
+  EXPECT_CONTAINS(msg, "'train.bn_mode' must be train, frozen or until_validation, got 'froze'");
+  EXPECT_CONTAINS(msg, "did you mean 'frozen'?");
+  for (const auto& [assignment_text, words] : std::vector<std::pair<std::string, std::string>>{
+           {"model.precision=fp16", "'model.precision' must be fp32 or bf16, got 'fp16'"},
+           {"eval.middlebury_res=X", "'eval.middlebury_res' must be F, H or Q"},
+           {"eval.on_error=ignore", "'eval.on_error' must be stop or skip"},
+           {"eval.on_error=[stop]", "'eval.on_error'"}}) {
+    Config d = c;
+    const std::string assignment = assignment_text;  // (a lambda cannot capture a binding)
+    EXPECT_CONTAINS(error_of([&] { defom::apply_override(d, assignment); }), words);
+  }
+  // eval.middlebury_res takes the words of defom_eval --res too, and prints the letter.
+  for (const auto& [word, res] : std::vector<std::pair<std::string, defom::MiddleburyRes>>{
+           {"full", defom::MiddleburyRes::F},
+           {"half", defom::MiddleburyRes::H},
+           {"quarter", defom::MiddleburyRes::Q},
+           {"Q", defom::MiddleburyRes::Q}}) {
+    Config d = c;
+    defom::apply_override(d, "eval.middlebury_res=" + word);
+    EXPECT_EQ(d.eval.middlebury_res, res) << word;
+    EXPECT_CONTAINS(defom::to_yaml(d), "  middlebury_res: " + defom::to_string(res) + "\n");
+  }
+  for (const char* v : {"stop", "skip"}) {
+    Config d = c;
+    defom::apply_override(d, std::string("eval.on_error=") + v);
+    EXPECT_EQ(defom::to_string(d.eval.on_error), v);
+  }
 
   msg = error_of([&] { defom::apply_override(c, "model.hidden_dims.0=3"); });
   EXPECT_CONTAINS(msg, "override 'model.hidden_dims.0=3'");
@@ -396,7 +430,6 @@ TEST(ConfigValidate, OutOfRangeValuesNameTheKey) {
       {{"model.hidden_dims=[128,0,128]"}, "model.hidden_dims", "> 0"},
       {{"model.idepth_scale=0"}, "model.idepth_scale", "> 0"},
       {{"model.drop_path_rate=1.0"}, "model.drop_path_rate", "[0, 1)"},
-      {{"model.precision=fp16"}, "model.precision", "fp32 or bf16"},
       {{"model.precision=bf16", "model.winograd=true"}, "model.winograd", "fp32 algorithm"},
       {{"train.lr=0"}, "train.lr", "> 0"},
       {{"train.lr=.nan"}, "train.lr", "finite"},
@@ -435,7 +468,6 @@ TEST(ConfigValidate, OutOfRangeValuesNameTheKey) {
       {{"train.save_ckpt_freq=0"}, "train.save_ckpt_freq", ">= 1"},
       {{"train.log_freq=0"}, "train.log_freq", ">= 1"},
       {{"train.name="}, "train.name", "empty"},
-      {{"eval.middlebury_res=X"}, "eval.middlebury_res", "F, H or Q"},
       {{"data.datasets_root="}, "data.datasets_root", "empty"},
       {{"model.scale_update=false"},
        "model.scale_update",

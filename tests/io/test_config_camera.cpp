@@ -79,7 +79,15 @@ TEST(ConfigCamera, FlagsOverrideTheFileAndKeepAnyPath) {
 }
 
 TEST(ConfigCamera, ProblemsNameTheKey) {
-  std::string e = config_error_of([] { resolve({"--lr-tau", "abc"}); });
+  // A value the key cannot take fails the flag's parse, naming the flag and the key.
+  std::string e;
+  try {
+    resolve({"--lr-tau", "abc"});
+    ADD_FAILURE() << "--lr-tau abc was accepted";
+  } catch (const CLI::ValidationError& ex) {
+    e = ex.what();
+  }
+  EXPECT_CONTAINS(e, "--lr-tau");
   EXPECT_CONTAINS(e, "camera.lr_tau");
   e = config_error_of([] { resolve({"--min-confidence", "0.5"}); });
   EXPECT_CONTAINS(e, "camera.min_confidence");

@@ -169,16 +169,20 @@ TEST(ConfigFiles, PaperRecipesTrainBatchNorm) {
                            "middlebury_stage1.yaml", "middlebury_stage2.yaml", "eth3d_stage1.yaml",
                            "eth3d_stage2.yaml", "rvc_stage1.yaml", "rvc_stage2.yaml", "rvc.yaml"}) {
     const Config c = defom::load_config({kSource + "/configs/" + name});
-    EXPECT_EQ(c.train.bn_mode, "train") << name;
+    EXPECT_EQ(defom::to_string(c.train.bn_mode), "train") << name;
   }
 }
 
 TEST(ConfigFiles, TrainingLayoutIsNchwForParityAndAutoForTheQuickstart) {
   for (const char* name : {"sceneflow.yaml", "kitti.yaml", "finetune_custom.yaml"})
-    EXPECT_EQ(defom::load_config({kSource + "/configs/" + name}).train.channels_last, "false")
+    EXPECT_EQ(
+        defom::to_string(defom::load_config({kSource + "/configs/" + name}).train.channels_last),
+        "false")
         << name;
   for (const char* name : {"quickstart.yaml", "quickstart_full.yaml", "sweep_synthetic.yaml"})
-    EXPECT_EQ(defom::load_config({kSource + "/configs/" + name}).train.channels_last, "auto")
+    EXPECT_EQ(
+        defom::to_string(defom::load_config({kSource + "/configs/" + name}).train.channels_last),
+        "auto")
         << name;
 }
 
@@ -191,7 +195,7 @@ TEST(ConfigFiles, Bf16CheckFineTunesTheQuickstartModelAndChangesNothingElse) {
   EXPECT_EQ(b.train.image_size, (std::vector<int>{32, 64}));
   EXPECT_EQ(b.train.num_steps, 80);
   EXPECT_DOUBLE_EQ(b.train.lr, 2e-4);
-  EXPECT_EQ(b.model.precision, "fp32");  // the script sets it per run
+  EXPECT_EQ(defom::to_string(b.model.precision), "fp32");  // the script sets it per run
   Config b_as_q = b;
   b_as_q.train.name = q.train.name;
   b_as_q.train.restore_ckpt = q.train.restore_ckpt;

@@ -203,7 +203,7 @@ TEST(TestModeGoldenBf16, Batch2TestMode32IterationsWithinBound) {
   auto j = golden_json("model_vits_b2_96x160_test.json");
   auto g = golden_tensors("model_vits_b2_96x160_test.pt");
   auto cfg = model_config_from_json(j.at("model"));
-  cfg.precision = "bf16";
+  cfg.precision = Precision::bf16;
   auto model = filled_model(cfg);
   model->to_channels_last();
   torch::InferenceMode im;

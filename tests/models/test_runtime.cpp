@@ -9,8 +9,8 @@
 using namespace defom;
 
 TEST(Runtime, WarnsOfBf16OnlyWithoutItsKernels) {
-  EXPECT_EQ(models::precision_warning("fp32"), "");
-  const auto w = models::precision_warning("bf16");
+  EXPECT_EQ(models::precision_warning(Precision::fp32), "");
+  const auto w = models::precision_warning(Precision::bf16);
   EXPECT_EQ(w.empty(), models::cpu_has_bf16_kernels()) << w;
   if (!w.empty()) {
     EXPECT_NE(w.find("model.precision bf16"), std::string::npos) << w;
@@ -18,17 +18,16 @@ TEST(Runtime, WarnsOfBf16OnlyWithoutItsKernels) {
   }
 }
 
-// "auto" follows the preferred layout, forced both ways so that both answers are seen here.
+// auto follows the preferred layout, forced both ways so that both answers are seen here.
 TEST(Runtime, ResolvesTheTrainingLayout) {
   for (const auto layout : {models::Layout::kNchw, models::Layout::kChannelsLast}) {
     models::PreferredLayoutScope forced(layout);
     const bool cl = layout == models::Layout::kChannelsLast;
     EXPECT_EQ(models::channels_last_is_faster(), cl);
-    EXPECT_EQ(models::use_channels_last("auto"), cl);
-    EXPECT_FALSE(models::use_channels_last("false"));
-    EXPECT_TRUE(models::use_channels_last("true"));
+    EXPECT_EQ(models::use_channels_last(MemoryFormat::automatic), cl);
+    EXPECT_FALSE(models::use_channels_last(MemoryFormat::nchw));
+    EXPECT_TRUE(models::use_channels_last(MemoryFormat::channels_last));
   }
-  EXPECT_THROW(models::use_channels_last("yes"), std::invalid_argument);
 }
 
 TEST(Runtime, DescribesTheCpu) {

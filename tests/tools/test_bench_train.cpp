@@ -51,8 +51,6 @@ TEST(TrainBench, PhasesAccountForTheStep) {
   EXPECT_GT(r.peak_rss_gib, 0.0);
   EXPECT_NE(log.str().find("s per step (mean of 2)"), std::string::npos) << log.str();
   EXPECT_NE(log.str().find("clip+AdamW"), std::string::npos) << log.str();
-  o.bn_mode = "until_validation";
-  EXPECT_THROW(tools::run_train_benchmark(cfg, o, log), std::invalid_argument);
 }
 
 TEST(TrainBench, OperatorProfileShowsTheBackwardByShape) {

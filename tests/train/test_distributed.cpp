@@ -32,6 +32,7 @@
 #include "data/loader.h"
 #include "eval/evaluate.h"
 #include "golden.h"
+#include "infer/predictor_test_util.h"
 #include "io/checkpoint.h"
 #include "io/formats.h"
 #include "models/defom_stereo.h"
@@ -368,8 +369,9 @@ TEST(DistributedTrain, ShardedValidationEqualsOneProcess) {
   model.use_defom_context = model.use_defom_feature = model.depth_init = model.scale_update = false;
   infer::PredictorOptions po;
   po.ckpt = dir.file("checkpoints/val/val.pth");
-  po.scale_iters = 0;  // eval.scale_iters of the config; iters: the default 32
-  infer::Predictor predictor(model, po);
+  // eval.scale_iters of the config; iters: the default 32
+  infer::Predictor predictor(defom::testing::predictor_config(model, EvalConfig().valid_iters, 0),
+                             po);
   const auto one =
       eval::evaluate_dataset(predictor, *ds, eval::protocol_for_dataset("custom:val", data), {});
   auto want = one.accumulator.summary().to_json();

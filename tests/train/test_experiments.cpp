@@ -78,12 +78,12 @@ nlohmann::json train_and_evaluate(const std::string& base,
   }
   infer::PredictorOptions popts;
   popts.ckpt = dir + "/checkpoints/by_hand/by_hand.pth";
-  popts.iters = cfg.eval.valid_iters;
-  popts.scale_iters = 0;
-  infer::Predictor predictor(cfg.model, popts);
+  Config eval_cfg = cfg;
+  eval_cfg.eval.scale_iters = 0;
+  eval_cfg.eval.datasets = {"things"};
+  infer::Predictor predictor(eval_cfg, popts);
   eval::EvalRunOptions ropts;
-  ropts.datasets = {"things"};
-  return eval::run_evaluation(predictor, cfg, ropts, log);
+  return eval::run_evaluation(predictor, eval_cfg, ropts, log);
 }
 
 void expect_same_numbers(const nlohmann::json& a, const nlohmann::json& b,

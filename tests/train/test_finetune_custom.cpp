@@ -72,14 +72,13 @@ TEST(FinetuneCustom, SynthListLayoutTrainsAndScoresAsTheSceneFlowReader) {
   // Evaluate the fine-tuned weights on both readers in one run; --save-dir output per set.
   infer::PredictorOptions popts;
   popts.ckpt = ckpt;
-  popts.iters = cfg.eval.valid_iters;
-  popts.scale_iters = cfg.eval.scale_iters;
-  infer::Predictor predictor(cfg.model, popts);
+  Config eval_cfg = cfg;
+  eval_cfg.eval.datasets = {"things", "custom:synth_test"};
+  infer::Predictor predictor(eval_cfg, popts);
   eval::EvalRunOptions ropts;
-  ropts.datasets = {"things", "custom:synth_test"};
   ropts.evaluate.save_dir = tmp.file("eval");
   std::ostringstream elog;
-  const auto doc = eval::run_evaluation(predictor, cfg, ropts, elog);
+  const auto doc = eval::run_evaluation(predictor, eval_cfg, ropts, elog);
   const auto& things = doc["datasets"]["things"];
   const auto& custom = doc["datasets"]["custom:synth_test"];
   ASSERT_EQ(custom["images"], 3);

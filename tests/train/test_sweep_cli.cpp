@@ -46,6 +46,13 @@ TEST(SweepCli, PrintsEveryVariantsConfigurationAndNamesBadInput) {
   EXPECT_NE(r.output.find("# variant tiny+lr=2e-4\n"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("num_steps: 7"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("name: \"tiny+lr=2e-4\""), std::string::npos) << r.output;
+  // The evaluation's flags write each variant's eval keys.
+  r = run_sweep("--config " + base + " --grid train.lr=1e-4 --dataset kitti15 --res quarter" +
+                " --on-error skip" + out + " --print-config");
+  EXPECT_EQ(r.status, 0) << r.output;
+  for (const char* line :
+       {"  datasets: [kitti15]\n", "  middlebury_res: Q\n", "  on_error: skip\n"})
+    EXPECT_NE(r.output.find(line), std::string::npos) << line << r.output;
 
   r = run_sweep("--config " + base + " --grid train.lr" + out);
   EXPECT_EQ(r.status, 1) << r.output;

@@ -23,9 +23,8 @@ struct StepResult {
   std::map<std::string, torch::Tensor> grads, params;
 };
 
-StepResult one_step(const std::string& precision, const torch::Tensor& left,
-                    const torch::Tensor& right, const torch::Tensor& gt,
-                    const torch::Tensor& valid) {
+StepResult one_step(Precision precision, const torch::Tensor& left, const torch::Tensor& right,
+                    const torch::Tensor& gt, const torch::Tensor& valid) {
   ModelConfig cfg;  // the full DEFOM-Stereo ViT-S
   cfg.precision = precision;
   models::DEFOMStereo model(cfg);
@@ -51,8 +50,8 @@ TEST(TrainStepBf16, GradientsStayNearTheFp32Steps) {
   const auto right = torch::roll(left, -24, 3);  // a 24 px disparity but at the border
   const auto gt = torch::full({1, 1, 64, 128}, 24.0);
   const auto valid = torch::ones({1, 64, 128});
-  const auto fp32 = one_step("fp32", left, right, gt, valid);
-  const auto bf16 = one_step("bf16", left, right, gt, valid);
+  const auto fp32 = one_step(Precision::fp32, left, right, gt, valid);
+  const auto bf16 = one_step(Precision::bf16, left, right, gt, valid);
   const double dloss = std::abs(bf16.stats.loss - fp32.stats.loss) / fp32.stats.loss;
   const double dnorm = std::abs(bf16.stats.grad_norm - fp32.stats.grad_norm) / fp32.stats.grad_norm;
   // The whole gradient (every trainable tensor, after clipping) as one vector.

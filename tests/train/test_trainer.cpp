@@ -194,8 +194,8 @@ struct BnRun {
   double moved_by_2 = 0, moved_2_to_4 = 0;  // squared change of the running statistics
 };
 
-BnRun train_bn_mode(const std::string& mode, bool validate) {
-  const defom::testing::TempDir tmp("trainer_bn_" + mode + (validate ? "_val" : ""));
+BnRun train_bn_mode(BnMode mode, bool validate) {
+  const defom::testing::TempDir tmp("trainer_bn_" + to_string(mode) + (validate ? "_val" : ""));
   const auto dir = tmp.str();
   auto ds = std::make_shared<ShiftDataset>(6, 80, 112);
   std::ostringstream log;
@@ -234,20 +234,20 @@ BnRun train_bn_mode(const std::string& mode, bool validate) {
 TEST(TrainerBatchNorm, TrainsFrozenOrUntilTheFirstValidation) {
   // train: every step's forward updates the statistics, validation does not and leaves
   // BatchNorm training (the validation set is evaluated at steps 2 and 4).
-  const BnRun tr = train_bn_mode("train", /*validate=*/true);
+  const BnRun tr = train_bn_mode(BnMode::train, /*validate=*/true);
   EXPECT_EQ(tr.tracked_at_2, 2);
   EXPECT_EQ(tr.tracked_at_4, 4);
   EXPECT_GT(tr.moved_by_2, 0.0);
   EXPECT_GT(tr.moved_2_to_4, 0.0);
   // frozen: eval mode from step 0, the statistics are the initial ones.
-  const BnRun fr = train_bn_mode("frozen", /*validate=*/false);
+  const BnRun fr = train_bn_mode(BnMode::frozen, /*validate=*/false);
   EXPECT_EQ(fr.tracked_at_4, 0);
   EXPECT_EQ(fr.moved_by_2, 0.0);
   EXPECT_EQ(fr.moved_2_to_4, 0.0);
   // until_validation (the reference's single-process run): trains for steps 1..val_freq, frozen
   // after, with or without a validation set.
   for (bool validate : {false, true}) {
-    const BnRun uv = train_bn_mode("until_validation", validate);
+    const BnRun uv = train_bn_mode(BnMode::until_validation, validate);
     EXPECT_EQ(uv.tracked_at_2, 2) << validate;
     EXPECT_EQ(uv.tracked_at_4, 2) << validate;
     EXPECT_GT(uv.moved_by_2, 0.0) << validate;

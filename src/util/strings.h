@@ -1,0 +1,15 @@
+// Small string helpers shared by the parsers (calibration files, sweep grids). Torch-free.
+#pragma once
+
+#include <string>
+
+namespace defom::util {
+
+// `s` without leading and trailing spaces, tabs, carriage returns and newlines.
+inline std::string trim(const std::string& s) {
+  const auto b = s.find_first_not_of(" \t\r\n");
+  if (b == std::string::npos) return "";
+  return s.substr(b, s.find_last_not_of(" \t\r\n") - b + 1);
+}
+
+}  // namespace defom::util
