@@ -34,10 +34,12 @@ set(DEFOM_WARNINGS -Wall -Wextra)
 
 # The library is split by area so each part compiles (and its tests build) on its own;
 # `defom` is the one target everything else links: it carries all of them.
-#   defomlib_base   torch-free core: configuration, file formats, utilities, stereo geometry
+#   defomlib_base   torch-free core: configuration, file formats, utilities, stereo geometry,
+#                   the pictures of disparities and errors (viz/)
 #   defomlib_io     checkpoints and tensor files (LibTorch)
-#   defomlib_models / defomlib_data / defomlib_eval / defomlib_train
+#   defomlib_models / defomlib_data / defomlib_infer / defomlib_eval / defomlib_train
 #   defomlib_tools  the quickstart demo and the benchmark driver (src/tools/)
+#   defomlib_run    each binary's flags and workflow (src/run/; apps/*.cpp call it)
 function(defom_library name)
   set(srcs)
   foreach(pattern ${ARGN})
@@ -53,7 +55,8 @@ function(defom_library name)
   set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
 endfunction()
 
-defom_library(defomlib_base util/*.cpp io/config*.cpp io/formats*.cpp geometry/*.cpp)
+defom_library(defomlib_base util/*.cpp io/config*.cpp io/dataset_registry.cpp io/formats*.cpp
+              geometry/*.cpp viz/*.cpp)
 target_include_directories(defomlib_base SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(defomlib_base PUBLIC ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json Threads::Threads CLI11::CLI11)
 
@@ -64,13 +67,17 @@ target_link_libraries(defomlib_io PUBLIC defomlib_base ${TORCH_LIBRARIES})
 defom_library(defomlib_models models/*.cpp models/kernels/*.cpp)
 target_link_libraries(defomlib_models PUBLIC defomlib_io OpenMP::OpenMP_CXX)
 
+# The libraries follow the folders' includes: data reads files (io) into tensors and includes no
+# model; infer runs the model (and colourises through viz/, in defomlib_base); eval runs the
+# Predictor on the datasets.
 defom_library(defomlib_data data/*.cpp)
-target_link_libraries(defomlib_data PUBLIC defomlib_models)
+target_link_libraries(defomlib_data PUBLIC defomlib_io)
 
-# src/infer/ (the Predictor and defom_infer's pair handling) shares the library with src/eval/:
-# evaluation runs the Predictor, inference colourises through eval/visualize.
-defom_library(defomlib_eval infer/*.cpp eval/*.cpp)
-target_link_libraries(defomlib_eval PUBLIC defomlib_data)
+defom_library(defomlib_infer infer/*.cpp)
+target_link_libraries(defomlib_infer PUBLIC defomlib_models)
+
+defom_library(defomlib_eval eval/*.cpp)
+target_link_libraries(defomlib_eval PUBLIC defomlib_infer defomlib_data)
 
 defom_library(defomlib_train train/*.cpp)
 target_link_libraries(defomlib_train PUBLIC defomlib_eval)
@@ -82,10 +89,14 @@ defom_library(defomlib_tools tools/*.cpp)
 # tools/bench_train.cpp times train_step.
 target_link_libraries(defomlib_tools PUBLIC defomlib_train)
 
-add_library(defom INTERFACE)
-target_link_libraries(defom INTERFACE defomlib_train defomlib_tools)
+# src/run/: each binary's flags and workflow (run::App, io/config_cli) over the libraries above.
+defom_library(defomlib_run run/*.cpp)
+target_link_libraries(defomlib_run PUBLIC defomlib_tools)
 
-# Thin binaries: they parse flags and call the library.
+add_library(defom INTERFACE)
+target_link_libraries(defom INTERFACE defomlib_run)
+
+# Thin binaries: each calls its run::<tool>_main (src/run/mains.h).
 foreach(app defom_train defom_eval defom_infer defom_bench defom_synth defom_demo defom_sweep)
   add_executable(${app} apps/${app}.cpp)
   target_link_libraries(${app} PRIVATE defom CLI11::CLI11)

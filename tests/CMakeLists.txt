@@ -28,7 +28,8 @@ function(defom_test name lib)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 900)
 endfunction()
 
-defom_test(test_base defomlib_base util/*.cpp io/test_config*.cpp io/test_formats*.cpp geometry/*.cpp)
+defom_test(test_base defomlib_base util/*.cpp io/test_config*.cpp io/test_formats*.cpp geometry/*.cpp
+           viz/*.cpp)
 defom_test(test_io defomlib_io io/test_checkpoint*.cpp io/test_tensor*.cpp)
 defom_test(test_models defomlib_models models/*.cpp)
 defom_test(test_data defomlib_data data/*.cpp)

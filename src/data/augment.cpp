@@ -450,16 +450,6 @@ StereoSample run_sparse(Work& w, const AugmentParams& p, Rng& rng, AugmentTrace*
 
 }  // namespace
 
-bool swap_left_right(StereoSample& s) {
-  if (s.disp_right.empty()) return false;
-  cv::Mat l = flipped(s.right, 1), r = flipped(s.left, 1);
-  cv::Mat d = flipped(to_float1(s.disp_right), 1);
-  cv::Mat dr = flipped(s.disp, 1);
-  s.left = l, s.right = r, s.disp = d, s.disp_right = dr;
-  s.valid = valid_from_disp(d);
-  return true;
-}
-
 // ---- the augmentors ------------------------------------------------------------------------
 
 DispAugmentor::DispAugmentor(AugmentParams p) : p_(std::move(p)) { p_.validate(); }

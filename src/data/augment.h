@@ -170,10 +170,6 @@ int eraser_transform(cv::Mat& right8, Rng& rng);
 cv::Mat resize_sparse_disp(const cv::Mat& disp, const cv::Mat& valid, double fx, double fy,
                            cv::Mat* valid_out, cv::Size out_size = cv::Size());
 
-// Step 0 on a decoded sample (no-op returning false when there is no right-view disparity).
-// The right-view valid map is computed as described above; `valid` of the result is it.
-bool swap_left_right(StereoSample& s);
-
 // ---- the augmentors ------------------------------------------------------------------------
 
 // Dense ground truth (DEFOM DispAugmentor = RAFT-Stereo FlowAugmentor for disparity).

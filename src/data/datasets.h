@@ -9,26 +9,11 @@
 // reference's `glob` is mirrored: `*` matches within one path component and never matches a
 // leading '.', directories are followed through symlinks.
 //
-// Dataset names are those of io/config.h known_train_datasets() / known_eval_datasets().
-// Roots: data.roots[<root key>] if set, else data.datasets_root/<folder> (resolve_dataset_root):
-//   name(s)                                root key        default folder
-//   sceneflow, things                      sceneflow       SceneFlow
-//   kitti12 / kitti15                      kitti12/kitti15 KITTI12 / KITTI15
-//   middlebury, middlebury_{F,H,Q,2005,2006,2014,2021}
-//                                          middlebury      Middlebury
-//   eth3d                                  eth3d           ETH3D
-//   sintel_stereo                          sintel_stereo   SintelStereo
-//   falling_things                         falling_things  FallingThings
-//   tartan_air                             tartan_air      TartanAir
-//   carla_highres                          carla_highres   HRVS/carla-highres
-//   irs                                    irs             IRSDataset
-//   crestereo                              crestereo       CreStereo
-//   instereo2k                             instereo2k      InStereo2K
-//   booster                                booster         Booster_Dataset
-//   3dkenburns                             3dkenburns      3dkenburns
-//   vkitti2                                vkitti2         VKITTI2
-// (the folders are the defaults of the reference's core/stereo_datasets.py, with the KITTI
-// root + split convention "KITTI" + "12"/"15").
+// Dataset names are the rows of io/dataset_registry.h (known_train_datasets(),
+// known_eval_datasets()); their roots are data.roots[<root key>] if set, else
+// data.datasets_root/<folder> (resolve_dataset_root), both columns of the registry (the folders
+// are the defaults of the reference's core/stereo_datasets.py, with the KITTI root + split
+// convention "KITTI" + "12"/"15").
 //
 // Valid masks produced by load_sample (the evaluation and the loss apply their own bounds):
 //   PFM: finite (dense) / finite and < 1024 (sparse: ETH3D, Middlebury; the reference's

@@ -6,55 +6,20 @@
 
 #include "data/datasets.h"
 #include "data/datasets_util.h"
+#include "io/dataset_registry.h"
 
 namespace defom::data {
 
 namespace {
 
-struct RootInfo {
-  const char* key;
-  const char* folder;
-};
-
-// name -> (root key, default folder); the Middlebury names share one root.
-const std::map<std::string, RootInfo>& root_table() {
-  static const std::map<std::string, RootInfo> table = {
-      {"sceneflow", {"sceneflow", "SceneFlow"}},
-      {"things", {"sceneflow", "SceneFlow"}},
-      {"kitti12", {"kitti12", "KITTI12"}},
-      {"kitti15", {"kitti15", "KITTI15"}},
-      {"middlebury", {"middlebury", "Middlebury"}},
-      {"middlebury_F", {"middlebury", "Middlebury"}},
-      {"middlebury_H", {"middlebury", "Middlebury"}},
-      {"middlebury_Q", {"middlebury", "Middlebury"}},
-      {"middlebury_2005", {"middlebury", "Middlebury"}},
-      {"middlebury_2006", {"middlebury", "Middlebury"}},
-      {"middlebury_2014", {"middlebury", "Middlebury"}},
-      {"middlebury_2021", {"middlebury", "Middlebury"}},
-      {"eth3d", {"eth3d", "ETH3D"}},
-      {"sintel_stereo", {"sintel_stereo", "SintelStereo"}},
-      {"falling_things", {"falling_things", "FallingThings"}},
-      {"tartan_air", {"tartan_air", "TartanAir"}},
-      {"carla_highres", {"carla_highres", "HRVS/carla-highres"}},
-      {"irs", {"irs", "IRSDataset"}},
-      {"crestereo", {"crestereo", "CreStereo"}},
-      {"instereo2k", {"instereo2k", "InStereo2K"}},
-      {"booster", {"booster", "Booster_Dataset"}},
-      {"3dkenburns", {"3dkenburns", "3dkenburns"}},
-      {"vkitti2", {"vkitti2", "VKITTI2"}},
-  };
-  return table;
-}
-
-const RootInfo& root_info(const std::string& name) {
-  const auto& t = root_table();
-  const auto it = t.find(name);
-  if (it == t.end()) {
-    std::string known;
-    for (const auto& kv : t) known += (known.empty() ? "" : ", ") + kv.first;
-    throw DatasetError("unknown dataset '" + name + "'; known: " + known);
-  }
-  return it->second;
+// The registry's row of a dataset name (io/dataset_registry.h); DatasetError listing the known
+// names otherwise.
+const DatasetInfo& registry_row(const std::string& name) {
+  if (const DatasetInfo* d = find_dataset(name)) return *d;
+  std::string known;
+  for (const DatasetInfo& d : dataset_registry())
+    known += (known.empty() ? "" : ", ") + std::string(d.name);
+  throw DatasetError("unknown dataset '" + name + "'; known: " + known);
 }
 
 // The concatenation of parts, each repeated `fold` times, without copying samples.
@@ -127,13 +92,13 @@ class MixDataset : public StereoDataset {
 
 }  // namespace
 
-std::string dataset_root_key(const std::string& name) { return root_info(name).key; }
+std::string dataset_root_key(const std::string& name) { return registry_row(name).root_key; }
 
-std::string default_dataset_folder(const std::string& name) { return root_info(name).folder; }
+std::string default_dataset_folder(const std::string& name) { return registry_row(name).folder; }
 
 std::string resolve_dataset_root(const std::string& name, const DataConfig& data) {
-  const RootInfo& r = root_info(name);
-  return dataset_root(data, r.key, r.folder);
+  const DatasetInfo& r = registry_row(name);
+  return dataset_root(data, r.root_key, r.folder);
 }
 
 std::unique_ptr<StereoDataset> make_dataset(const std::string& name, const DataConfig& data,

@@ -9,10 +9,11 @@
 #include <stdexcept>
 
 #include "eval/submission.h"
-#include "eval/visualize.h"
 #include "geometry/confidence.h"
 #include "geometry/depth.h"
+#include "io/dataset_registry.h"
 #include "io/formats.h"
+#include "viz/visualize.h"
 
 namespace defom::eval {
 
@@ -304,19 +305,19 @@ EvaluateResult evaluate_dataset(const infer::Predictor& predictor,
       if (!opts.save_dir.empty()) {
         const auto stem = (fs::path(opts.save_dir) / sample_stem(files, i)).string();
         cv::Mat valid = valid_mask(s.disp, s.valid, protocol);
-        const float max_disp = auto_max_disparity(s.disp, valid);
+        const float max_disp = viz::auto_max_disparity(s.disp, valid);
         io::write_pfm(stem + "_disp.pfm", pred);
-        write_disparity_png_color(stem + "_disp.png", pred, max_disp);
-        ErrorMapOptions eo;
+        viz::write_disparity_png_color(stem + "_disp.png", pred, max_disp);
+        viz::ErrorMapOptions eo;
         eo.abs_thresh = protocol.bad_threshold;
         eo.rel_thresh = protocol.name == "kitti" ? 0.05 : 0.0;
-        write_error_png(stem + "_error.png", pred, s.disp, valid, {}, eo);
+        viz::write_error_png(stem + "_error.png", pred, s.disp, valid, {}, eo);
         if (s.has_rig()) {
           // The sample's own calibration file (Middlebury/ETH3D calib.txt, KITTI calib): the
           // prediction as metric depth, Z = fx * B / (d + doffs).
           const cv::Mat depth = geom::depth_from_disparity(pred, s.rig);
           io::write_pfm(stem + "_depth.pfm", depth);
-          write_depth_png_color(stem + "_depth.png", depth);
+          viz::write_depth_png_color(stem + "_depth.png", depth);
         }
       }
     } catch (const std::exception& e) {
@@ -375,13 +376,13 @@ EvaluateResult evaluate_dataset(const infer::Predictor& predictor,
 // ---- submissions -------------------------------------------------------------------------
 
 std::string submission_format(const std::string& name) {
-  if (name == "kitti12" || name == "kitti15") return "kitti";
-  if (name == "middlebury" || name == "middlebury_F" || name == "middlebury_H" ||
-      name == "middlebury_Q")
-    return "middlebury";
-  if (name == "eth3d") return "eth3d";
+  const DatasetInfo* d = find_dataset(name);
+  if (d && *d->submission) return d->submission;
+  std::string expected;
+  for (const DatasetInfo& row : dataset_registry())
+    if (*row.submission) expected += (expected.empty() ? "" : ", ") + std::string(row.name);
   throw std::invalid_argument("no benchmark submission format for dataset \"" + name +
-                              "\" (expected kitti12, kitti15, middlebury or eth3d)");
+                              "\" (expected " + expected + ")");
 }
 
 nlohmann::json SubmissionResult::to_json() const {

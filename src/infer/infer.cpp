@@ -12,7 +12,6 @@
 #include <sstream>
 #include <stdexcept>
 
-#include "eval/visualize.h"
 #include "geometry/calib.h"
 #include "geometry/confidence.h"
 #include "geometry/depth.h"
@@ -20,6 +19,7 @@
 #include "io/formats.h"
 #include "util/atomic_file.h"
 #include "util/clock.h"
+#include "viz/visualize.h"
 
 namespace defom::infer {
 
@@ -228,8 +228,8 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
     io::write_pfm(r.pfm, disp);
     if (opts.write_png) {
       r.png = fs::path(r.pfm).replace_extension(".png").string();
-      const float max_disp = opts.max_disp > 0 ? opts.max_disp : eval::auto_max_disparity(disp);
-      eval::write_disparity_png_color(r.png, disp, max_disp);
+      const float max_disp = opts.max_disp > 0 ? opts.max_disp : viz::auto_max_disparity(disp);
+      viz::write_disparity_png_color(r.png, disp, max_disp);
     }
     if (lr) {
       const std::string c = with_suffix(r.pfm, "_conf", ".pfm");
@@ -265,7 +265,7 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
         // One colour picture per name (z.pfm and z.png share z_color.png).
         const std::string color = with_suffix(path, "_color", ".png");
         if (std::find(r.extra.begin(), r.extra.end(), color) == r.extra.end()) {
-          eval::write_depth_png_color(color, depth, opts.camera.min_depth, opts.camera.max_depth);
+          viz::write_depth_png_color(color, depth, opts.camera.min_depth, opts.camera.max_depth);
           r.extra.push_back(color);
         }
         if (opts.raw_frame) write(with_suffix(path, "_raw", lower_ext(path)), raw_depth);

@@ -98,10 +98,6 @@ struct TrainConfig {
   int save_latest_ckpt_freq = 1000;
   int save_ckpt_freq = 10000;
   int log_freq = 100;
-  // Distributed runs (several defom_train processes, see train/distributed.h): seconds a rank
-  // waits for the others to connect or to join a collective before the run stops with an error
-  // (PyTorch's default process-group timeout). A dead peer is detected at once regardless.
-  int dist_timeout_s = 1800;
   // Validation during training: an evaluation dataset name or custom:<name>; "" = the first of
   // eval.datasets (if any).
   std::string val_dataset;
@@ -190,12 +186,29 @@ struct CameraConfig {
   double min_confidence = 0.0;  // [0, 1], needs confidence
 };
 
+// A distributed run: several defom_train processes (train/distributed.h). defom_train fills
+// these from torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK, LOCAL_WORLD_SIZE,
+// MASTER_ADDR, MASTER_PORT), then from its flags (--rank, --world-size, --local-rank,
+// --master-addr, --master-port); train::dist_options resolves the -1 defaults.
+struct DistConfig {
+  int world_size = 1;
+  int rank = 0;
+  int local_rank = -1;        // rank on this machine; -1 = rank (every rank on this machine)
+  int local_world_size = -1;  // processes on this machine (they split its cores); -1 = world_size
+  std::string master_addr = "127.0.0.1";  // rank 0's machine (hosts the rendezvous)
+  int master_port = 29500;
+  // Seconds a rank waits for the others to connect or to join a collective before the run stops
+  // with an error (PyTorch's default process-group timeout). A dead peer is detected at once.
+  int timeout_s = 1800;
+};
+
 struct Config {
   ModelConfig model;
   TrainConfig train;
   EvalConfig eval;
   DataConfig data;
   CameraConfig camera;
+  DistConfig dist;
 };
 
 // Field-by-field equality (every field of every section; doubles compared exactly).

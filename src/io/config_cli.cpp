@@ -1,6 +1,7 @@
 #include "io/config_cli.h"
 
 #include <CLI/CLI.hpp>
+#include <cstdlib>
 #include <ostream>
 
 namespace defom {
@@ -123,9 +124,11 @@ CLI::Option* add_key_list_option(CLI::App& app, ConfigOptions& opts, const std::
 }
 
 void add_evaluation_options(CLI::App& app, ConfigOptions& opts) {
-  add_key_list_option(app, opts, "--dataset", "eval.datasets",
-                      "evaluation sets: things | kitti12 | kitti15 | middlebury | eth3d | "
-                      "custom:<name> of data.custom (repeatable or comma-separated)");
+  std::string names;
+  for (const std::string& n : known_eval_datasets()) names += n + " | ";
+  add_key_list_option(
+      app, opts, "--dataset", "eval.datasets",
+      "evaluation sets: " + names + "custom:<name> of data.custom (repeatable or comma-separated)");
   add_key_option(app, opts, "--res", "eval.middlebury_res",
                  "resolution of middlebury: full | half | quarter (or F, H, Q)")
       ->type_name("RES");
@@ -135,6 +138,49 @@ void add_evaluation_options(CLI::App& app, ConfigOptions& opts) {
   add_key_option(app, opts, "--on-error", "eval.on_error",
                  "a sample that cannot be read or evaluated: stop | skip")
       ->type_name("stop|skip");
+}
+
+std::vector<std::string> torchrun_environment_overrides() {
+  std::vector<std::string> overrides;
+  const struct {
+    const char* env;
+    const char* key;
+    bool number;
+  } variables[] = {{"WORLD_SIZE", "dist.world_size", true},
+                   {"RANK", "dist.rank", true},
+                   {"LOCAL_RANK", "dist.local_rank", true},
+                   {"LOCAL_WORLD_SIZE", "dist.local_world_size", true},
+                   {"MASTER_ADDR", "dist.master_addr", false},
+                   {"MASTER_PORT", "dist.master_port", true}};
+  for (const auto& v : variables) {
+    const char* value = std::getenv(v.env);
+    if (!value || !*value) continue;
+    const std::string text = value;
+    if (v.number && text.find_first_not_of("0123456789") != std::string::npos)
+      throw ConfigError(std::string("environment variable ") + v.env + "='" + text +
+                        "': expected a non-negative integer (" + v.key + ")");
+    overrides.push_back(std::string(v.key) + "=" + (v.number ? text : yaml_quoted(text)));
+  }
+  return overrides;
+}
+
+void add_distributed_options(CLI::App& app, ConfigOptions& opts, const std::string& group) {
+  opts.torchrun_environment = true;
+  const struct {
+    const char* flag;
+    const char* key;
+    const char* help;
+  } flags[] = {
+      {"--world-size", "dist.world_size", "number of processes (env WORLD_SIZE; 1 = one process)"},
+      {"--rank", "dist.rank", "global rank of this process (env RANK)"},
+      {"--local-rank", "dist.local_rank", "rank on this machine (env LOCAL_RANK)"},
+      {"--master-port", "dist.master_port", "free TCP port on rank 0's machine (env MASTER_PORT)"},
+  };
+  for (const auto& f : flags) add_key_option(app, opts, f.flag, f.key, f.help)->group(group);
+  add_key_string_option(app, opts, "--master-addr", "dist.master_addr",
+                        "address of rank 0's machine (env MASTER_ADDR)")
+      ->type_name("ADDR")
+      ->group(group);
 }
 
 void refuse_renamed_option(CLI::App& app, const std::string& old_flag, const std::string& new_flag,
@@ -181,6 +227,10 @@ void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& g
 
 Config resolve_config(const ConfigOptions& opts) {
   std::vector<std::string> overrides = opts.overrides;
+  if (opts.torchrun_environment) {
+    const auto env = torchrun_environment_overrides();
+    overrides.insert(overrides.end(), env.begin(), env.end());
+  }
   overrides.insert(overrides.end(), opts.flag_overrides.begin(), opts.flag_overrides.end());
   return load_config(opts.config_files, overrides);
 }

@@ -26,7 +26,9 @@ struct ConfigOptions {
   std::vector<std::string> overrides;     // --set, in command-line order
   bool print_config = false;              // --print-config
   bool print_keys = false;                // --print-keys
-  // Overrides from a binary's own flags (add_iteration_options), applied after --set.
+  // torchrun's variables (add_distributed_options): read by resolve_config, applied after --set.
+  bool torchrun_environment = false;
+  // Overrides from a binary's own flags (add_iteration_options, ...), applied last.
   std::vector<std::string> flag_overrides;
 };
 
@@ -55,6 +57,15 @@ CLI::Option* add_key_list_option(CLI::App& app, ConfigOptions& opts, const std::
 // (eval.middlebury_res), --root (data.datasets_root) and --on-error (eval.on_error).
 void add_evaluation_options(CLI::App& app, ConfigOptions& opts);
 
+// defom_train's distributed run: the dist section from torchrun's environment (RANK,
+// WORLD_SIZE, LOCAL_RANK, LOCAL_WORLD_SIZE, MASTER_ADDR, MASTER_PORT), then from the flags
+// --rank, --world-size, --local-rank, --master-addr, --master-port (in `group`).
+void add_distributed_options(CLI::App& app, ConfigOptions& opts, const std::string& group);
+
+// The dist overrides of torchrun's variables that are set; a variable that should be a number
+// and is not is a ConfigError naming it.
+std::vector<std::string> torchrun_environment_overrides();
+
 // A flag of an earlier version: given, the parse fails naming the flag that replaced it.
 void refuse_renamed_option(CLI::App& app, const std::string& old_flag, const std::string& new_flag,
                            const std::string& key);
@@ -63,8 +74,8 @@ void refuse_renamed_option(CLI::App& app, const std::string& old_flag, const std
 // --min-depth, --max-depth and --min-confidence set camera.<key>; in `group` of the help.
 void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& group);
 
-// load_config(opts.config_files, opts.overrides + opts.flag_overrides): defaults -> files ->
-// overrides -> validate. Throws ConfigError.
+// load_config(opts.config_files, overrides): defaults -> files -> --set -> environment -> flags
+// -> validate. Throws ConfigError.
 Config resolve_config(const ConfigOptions& opts);
 
 // If --print-keys or --print-config was given, writes config_keys_markdown() (--print-keys), then

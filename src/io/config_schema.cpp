@@ -159,9 +159,6 @@ const std::vector<Field>& fields() {
                   "Save the weights as `<step>_<name>.pth` every N steps: >= 1"),
       DEFOM_FIELD(train, log_freq,
                   "Log the means of the training scalars over every N steps: >= 1"),
-      DEFOM_FIELD(train, dist_timeout_s,
-                  "Distributed runs: seconds a rank waits for the others to connect or to join a "
-                  "collective before the run stops with an error: >= 1"),
       DEFOM_FIELD(train, val_dataset,
                   "Validation set of training: an evaluation set name or `custom:<name>`; empty "
                   "= the first of eval.datasets (none when that is empty)"),
@@ -214,6 +211,25 @@ const std::vector<Field>& fields() {
       DEFOM_FIELD(camera, min_confidence,
                   "Point cloud: drop points whose left-right confidence is below this: [0, 1]; "
                   "> 0 needs camera.confidence"),
+      DEFOM_FIELD(dist, world_size,
+                  "Distributed training: number of defom_train processes (torchrun's WORLD_SIZE; "
+                  "defom_train --world-size); 1 = a single process: >= 1"),
+      DEFOM_FIELD(dist, rank,
+                  "This process's global rank (RANK; --rank): 0 to dist.world_size - 1; rank 0 "
+                  "logs and writes the files"),
+      DEFOM_FIELD(dist, local_rank,
+                  "This process's rank on its machine (LOCAL_RANK; --local-rank); -1 = dist.rank"),
+      DEFOM_FIELD(dist, local_world_size,
+                  "Processes on this machine, which split its cores (LOCAL_WORLD_SIZE); -1 = "
+                  "dist.world_size (every rank on this machine)"),
+      DEFOM_FIELD(dist, master_addr,
+                  "Address of rank 0's machine, which hosts the rendezvous (MASTER_ADDR; "
+                  "--master-addr): not empty"),
+      DEFOM_FIELD(dist, master_port,
+                  "Free TCP port on rank 0's machine (MASTER_PORT; --master-port): 1 to 65535"),
+      DEFOM_FIELD(dist, timeout_s,
+                  "Seconds a rank waits for the others to connect or to join a collective before "
+                  "the run stops with an error: >= 1"),
   };
   return table;
 }
@@ -317,7 +333,8 @@ bool valid_custom_name(const std::string& name) {
 }
 
 const std::vector<std::string>& section_names() {
-  static const std::vector<std::string> names = {"model", "train", "eval", "data", "camera"};
+  static const std::vector<std::string> names = {"model", "train",  "eval",
+                                                 "data",  "camera", "dist"};
   return names;
 }
 
@@ -378,6 +395,7 @@ std::string renamed_hint(const std::string& key) {
   if (key == "train.freeze_bn")
     return " (train.freeze_bn was replaced by train.bn_mode: true is 'frozen', false is 'train';"
            " see configs/sceneflow.yaml)";
+  if (key == "train.dist_timeout_s") return " (train.dist_timeout_s was renamed dist.timeout_s)";
   return std::string();
 }
 

@@ -8,6 +8,7 @@
 
 #include "io/config.h"
 #include "io/config_schema.h"
+#include "io/dataset_registry.h"
 
 namespace defom {
 namespace config_detail {
@@ -258,7 +259,6 @@ std::vector<Problem> check(const Config& cfg) {
   c.at_least("train.save_latest_ckpt_freq", t.save_latest_ckpt_freq, 1);
   c.at_least("train.save_ckpt_freq", t.save_ckpt_freq, 1);
   c.at_least("train.log_freq", t.log_freq, 1);
-  c.at_least("train.dist_timeout_s", t.dist_timeout_s, 1);
 
   // eval
   c.at_least("eval.valid_iters", e.valid_iters, 1);
@@ -289,6 +289,27 @@ std::vector<Problem> check(const Config& cfg) {
     c.add("camera.min_confidence", "must be in [0, 1]");
   else if (cam.min_confidence > 0 && !cam.confidence)
     c.add("camera.min_confidence", "needs camera.confidence (the left-right check) to be true");
+
+  // dist (defom_train's distributed run)
+  const DistConfig& ds = cfg.dist;
+  c.at_least("dist.world_size", ds.world_size, 1);
+  c.range("dist.rank", ds.rank, 0, std::max(0, ds.world_size - 1), " (0 to dist.world_size - 1)");
+  const int local_world = ds.local_world_size < 0 ? ds.world_size : ds.local_world_size;
+  const int local_rank = ds.local_rank < 0 ? ds.rank : ds.local_rank;
+  if (ds.local_world_size == 0 || ds.local_world_size < -1)
+    c.add("dist.local_world_size", "must be >= 1, or -1 (= dist.world_size)");
+  else if (ds.local_world_size > ds.world_size)
+    c.add("dist.local_world_size", "must not exceed dist.world_size");
+  if (ds.local_rank < -1)
+    c.add("dist.local_rank", "must be >= 0, or -1 (= dist.rank)");
+  else if (local_rank >= local_world)
+    c.add("dist.local_rank",
+          "must be below the processes on this machine (dist.local_world_size "
+          "= " +
+              std::to_string(local_world) + ")");
+  if (ds.master_addr.empty()) c.add("dist.master_addr", "must not be empty");
+  c.range("dist.master_port", ds.master_port, 1, 65535);
+  c.at_least("dist.timeout_s", ds.timeout_s, 1);
 
   return c.problems();
 }
@@ -334,21 +355,22 @@ std::string value_of_key(const Config& cfg, const std::string& key) {
 using namespace config_detail;
 
 const std::vector<std::string>& known_train_datasets() {
-  static const std::vector<std::string> names = {
-      "sceneflow",       "kitti12",         "kitti15",
-      "eth3d",           "sintel_stereo",   "falling_things",
-      "tartan_air",      "carla_highres",   "irs",
-      "crestereo",       "instereo2k",      "booster",
-      "3dkenburns",      "vkitti2",         "middlebury_F",
-      "middlebury_H",    "middlebury_Q",    "middlebury_2005",
-      "middlebury_2006", "middlebury_2014", "middlebury_2021"};
+  static const std::vector<std::string> names = [] {
+    std::vector<std::string> n;
+    for (const DatasetInfo& d : dataset_registry())
+      if (d.trains) n.push_back(d.name);
+    return n;
+  }();
   return names;
 }
 
 const std::vector<std::string>& known_eval_datasets() {
-  static const std::vector<std::string> names = {"things",       "kitti12",     "kitti15",
-                                                 "eth3d",        "middlebury",  "middlebury_F",
-                                                 "middlebury_H", "middlebury_Q"};
+  static const std::vector<std::string> names = [] {
+    std::vector<std::string> n;
+    for (const DatasetInfo& d : dataset_registry())
+      if (d.evaluates) n.push_back(d.name);
+    return n;
+  }();
   return names;
 }
 

@@ -35,17 +35,6 @@ std::string short_what(const std::exception& e) {
   return s;
 }
 
-int env_int(const char* name, int fallback) {
-  const char* v = std::getenv(name);
-  if (!v || !*v) return fallback;
-  char* end = nullptr;
-  const long x = std::strtol(v, &end, 10);
-  if (*end != '\0' || x < 0 || x > (1L << 30))
-    throw DistributedError(std::string("environment variable ") + name + "=" + v +
-                           " is not a non-negative integer");
-  return static_cast<int>(x);
-}
-
 // A loopback IP address (127.x or ::1); a name such as localhost is resolved first.
 bool is_loopback_address(const std::string& addr) {
   return addr.rfind("127.", 0) == 0 || addr == "::1";
@@ -125,30 +114,15 @@ void unflatten_into(const torch::Tensor& flat, const std::vector<torch::Tensor>&
 
 }  // namespace
 
-void DistOptions::validate() const {
-  auto fail = [&](const std::string& m) { throw DistributedError("distributed setup: " + m); };
-  if (world_size < 1) fail("WORLD_SIZE must be >= 1, got " + std::to_string(world_size));
-  if (rank < 0 || rank >= world_size)
-    fail("RANK " + std::to_string(rank) +
-         " is outside [0, WORLD_SIZE=" + std::to_string(world_size) + ")");
-  if (local_world_size < 1 || local_rank < 0 || local_rank >= local_world_size)
-    fail("LOCAL_RANK " + std::to_string(local_rank) +
-         " is outside [0, LOCAL_WORLD_SIZE=" + std::to_string(local_world_size) + ")");
-  if (master_port < 1 || master_port > 65535)
-    fail("MASTER_PORT must be in 1..65535, got " + std::to_string(master_port));
-  if (master_addr.empty()) fail("MASTER_ADDR is empty");
-  if (!(timeout_s > 0)) fail("the timeout must be positive");
-}
-
-DistOptions dist_options_from_env() {
+DistOptions dist_options(const DistConfig& dist) {
   DistOptions o;
-  o.world_size = env_int("WORLD_SIZE", o.world_size);
-  o.rank = env_int("RANK", o.rank);
-  o.local_rank = env_int("LOCAL_RANK", o.rank);
-  // Without LOCAL_WORLD_SIZE every rank is assumed to be on this machine.
-  o.local_world_size = env_int("LOCAL_WORLD_SIZE", o.world_size);
-  if (const char* a = std::getenv("MASTER_ADDR"); a && *a) o.master_addr = a;
-  o.master_port = env_int("MASTER_PORT", o.master_port);
+  o.world_size = dist.world_size;
+  o.rank = dist.rank;
+  o.local_rank = dist.local_rank < 0 ? dist.rank : dist.local_rank;
+  o.local_world_size = dist.local_world_size < 0 ? dist.world_size : dist.local_world_size;
+  o.master_addr = dist.master_addr;
+  o.master_port = dist.master_port;
+  o.timeout_s = dist.timeout_s;
   return o;
 }
 
@@ -178,7 +152,6 @@ void Distributed::guarded(const char* what, Fn&& fn) {
 }
 
 Distributed::Distributed(const DistOptions& options) : opt_(options), impl_(new Impl) {
-  opt_.validate();
   const auto timeout = millis(opt_.timeout_s);
   const std::string where = opt_.master_addr + ":" + std::to_string(opt_.master_port);
   auto fail = [&](const char* stage, const std::exception& e) {
@@ -371,7 +344,7 @@ std::vector<double> Distributed::work_sum(const std::string& tag, const std::vec
           << opt_.timeout_s << " s";
         if (step_ >= 0) m << " at step " << step_;
         m << " (" << done << " of " << opt_.world_size
-          << " ranks finished): a rank stalled or died (train.dist_timeout_s)";
+          << " ranks finished): a rank stalled or died (dist.timeout_s)";
         throw DistributedError(m.str());
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(20));

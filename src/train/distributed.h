@@ -16,6 +16,8 @@
 #include <string>
 #include <vector>
 
+#include "io/config.h"
+
 namespace defom::models {
 class BatchNormGroup;
 }
@@ -37,17 +39,15 @@ struct DistOptions {
   int local_world_size = 1;  // processes on this machine (thread split)
   std::string master_addr = "127.0.0.1";
   int master_port = 29500;
-  double timeout_s = 1800;  // rendezvous and every collective (train.dist_timeout_s)
+  double timeout_s = 1800;  // rendezvous and every collective (dist.timeout_s)
 
   bool enabled() const { return world_size > 1; }
-  // Throws DistributedError for an inconsistent setting (rank outside [0, world_size), ...).
-  void validate() const;
 };
 
-// The torchrun environment: RANK, WORLD_SIZE, LOCAL_RANK, LOCAL_WORLD_SIZE, MASTER_ADDR,
-// MASTER_PORT (each optional; unset ones keep the defaults above). Throws DistributedError for a
-// value that is not a number.
-DistOptions dist_options_from_env();
+// The options of a validated config's dist section (torchrun's environment and defom_train's
+// flags fill it: io/config_cli.h add_distributed_options), its -1 defaults resolved: local_rank
+// = rank and local_world_size = world_size (every rank on this machine).
+DistOptions dist_options(const DistConfig& dist);
 
 class Distributed {
  public:

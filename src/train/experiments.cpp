@@ -76,10 +76,11 @@ std::string timing_path(const TrainingSweepOptions& opts, const Variant& v) {
 
 // What a variant's weights depend on: its configuration but the evaluation's sections (eval,
 // camera), which only decide how the trained weights are scored (and what training validation
-// logs).
+// logs), and the process layout (dist).
 Config training_part(Config cfg) {
   cfg.eval = EvalConfig();
   cfg.camera = CameraConfig();
+  cfg.dist = DistConfig();
   return cfg;
 }
 

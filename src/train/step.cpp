@@ -11,6 +11,27 @@ bool batch_norm_frozen_at(const TrainConfig& train, int64_t step) {
          (train.bn_mode == BnMode::until_validation && step >= train.val_freq);
 }
 
+BatchNormPolicy::BatchNormPolicy(const TrainConfig& train, models::DEFOMStereo model)
+    : train_(train), model_(std::move(model)) {}
+
+void BatchNormPolicy::apply(bool frozen) {
+  model_->train();
+  if (frozen) model_->freeze_bn();
+}
+
+void BatchNormPolicy::enter(int64_t step) {
+  frozen_ = batch_norm_frozen_at(train_, step);
+  apply(frozen_);
+}
+
+void BatchNormPolicy::restore(int64_t step) { apply(batch_norm_frozen_at(train_, step)); }
+
+bool BatchNormPolicy::update(int64_t step) {
+  if (batch_norm_frozen_at(train_, step) == frozen_) return false;
+  enter(step);
+  return true;
+}
+
 std::unique_ptr<torch::optim::AdamW> make_adamw(const models::DEFOMStereo& model, double lr,
                                                 double wdecay) {
   auto opts = torch::optim::AdamWOptions(lr).weight_decay(wdecay).eps(1e-8).betas({0.9, 0.999});

@@ -47,6 +47,27 @@ struct StepTimes {
 // train: never).
 bool batch_norm_frozen_at(const TrainConfig& train, int64_t step);
 
+// train.bn_mode over a run: the model in train mode with the context encoder's BatchNorm frozen
+// from the steps batch_norm_frozen_at says; training ones normalise with the global batch
+// (SyncBatchNorm over the ranks, models/sync_batchnorm.h).
+class BatchNormPolicy {
+ public:
+  BatchNormPolicy(const TrainConfig& train, models::DEFOMStereo model);
+  // Train mode as at global step `step`: at the start of a session.
+  void enter(int64_t step);
+  // Back to train mode after a validation (the mode of `step`; update() reports a change).
+  void restore(int64_t step);
+  // Before step `step`: switches when the policy changes there; true when it did.
+  bool update(int64_t step);
+  bool frozen() const { return frozen_; }
+
+ private:
+  void apply(bool frozen);
+  const TrainConfig& train_;
+  models::DEFOMStereo model_;
+  bool frozen_ = false;
+};
+
 // Runs one step at learning rate `lr`. The model must already be in train mode with its
 // BatchNorm frozen as the caller wants it. Throws std::runtime_error if the loss or the
 // gradient norm is not finite (nothing is updated then); exceptions of the hook propagate.

@@ -28,7 +28,9 @@
 
 namespace defom::data {
 class StereoDataset;
-}
+struct Batch;
+struct LoaderOptions;
+}  // namespace defom::data
 
 namespace defom::train {
 
@@ -79,6 +81,11 @@ class Trainer {
 
  private:
   struct Impl;
+  // The training loader of this rank, from the run's position.
+  data::LoaderOptions loader_options(std::ostream& log) const;
+  // One step of the global batch (this rank's share): train_step, the ranks' means of the
+  // logged numbers; a failure names the step, the samples and the last checkpoint.
+  StepStats step_once(const data::Batch& batch, double lr, const GradientHook& hook);
   int world_size() const;
   bool is_main() const;  // rank 0 (or single process): logs and writes files
   Config cfg_;

@@ -307,25 +307,6 @@ TEST(Augment, SwapUsesTheMirroredRightViewAndStaysConsistent) {
   // Consistent pair: both views have disparity d.
   const int d = 9;
   StereoSample s = constant_pair(120, 220, d, 6, true);
-  {
-    StereoSample t = s;
-    ASSERT_TRUE(swap_left_right(t));
-    cv::Mat ml;
-    cv::flip(s.right, ml, 1);
-    EXPECT_TRUE(same(t.left, ml));
-    cv::flip(s.left, ml, 1);
-    EXPECT_TRUE(same(t.right, ml));
-    // Mirrored new pair: left(x) = right(x - d) holds again.
-    double sum = 0;
-    int n = 0;
-    for (int y = 0; y < t.left.rows; ++y)
-      for (int x = d; x < t.left.cols; ++x, n += 3)
-        for (int c = 0; c < 3; ++c)
-          sum += std::fabs(t.left.at<cv::Vec3f>(y, x)[c] - t.right.at<cv::Vec3f>(y, x - d)[c]);
-    EXPECT_LT(sum / n, 1e-4);
-    StereoSample none = constant_pair(20, 30, 1, 1);
-    EXPECT_FALSE(swap_left_right(none));
-  }
   AugmentParams p = geometry_only(64, 128);
   int swapped = 0;
   const int trials = 40;

@@ -8,7 +8,10 @@
 #include <opencv2/imgcodecs.hpp>
 #include <string>
 
+#include "eval/evaluate.h"
+#include "eval/metrics.h"
 #include "eval/submission.h"
+#include "io/dataset_registry.h"
 #include "io/formats.h"
 #include "test_util.h"
 
@@ -142,4 +145,29 @@ TEST(Submission, Eth3dPfmAndRuntime) {
   EXPECT_THROW(read_eth3d_submission(dir.str(), "delivery_area_1l"), defom::io::FormatError);
   EXPECT_THROW(read_eth3d_submission(dir.str(), "missing"), defom::io::FormatError);
   EXPECT_THROW(write_eth3d_submission(dir.str(), "..", disp, 1.0), std::invalid_argument);
+}
+
+// Every evaluating row of the dataset registry has a protocol, and the rows that submit say the
+// format run_submission writes; the others are refused naming the ones that do.
+TEST(Submission, TheRegistrysRowsHaveTheirProtocolAndFormat) {
+  for (const defom::DatasetInfo& d : defom::dataset_registry()) {
+    SCOPED_TRACE(d.name);
+    if (d.evaluates) {
+      const auto p =
+          defom::eval::protocol_by_name(defom::eval_dataset_name(d.name, defom::MiddleburyRes::H));
+      EXPECT_FALSE(p.display_name.empty());
+    }
+    if (*d.submission) {
+      EXPECT_EQ(defom::eval::submission_format(d.name), d.submission);
+    } else {
+      try {
+        defom::eval::submission_format(d.name);
+        ADD_FAILURE() << "a format for a dataset without a benchmark";
+      } catch (const std::invalid_argument& e) {
+        EXPECT_NE(std::string(e.what()).find("kitti12, kitti15, eth3d, middlebury"),
+                  std::string::npos)
+            << e.what();
+      }
+    }
+  }
 }

@@ -45,7 +45,7 @@ inline int wait_for(Child& c, double timeout_s) {
 
 inline const std::string kTrain = std::string(DEFOM_BINARY_DIR) + "/defom_train";
 
-// The collective timeout of the two-process runs (train.dist_timeout_s): far above anything a
+// The collective timeout of the two-process runs (dist.timeout_s): far above anything a
 // rank of a healthy run waits for (the other process's start-up, a step, rank 0's checkpoint
 // writes: seconds each, under load too), however slow or loaded the machine; not more, since
 // the long-validation test must outlast it.
@@ -104,7 +104,8 @@ inline std::string write_config(const TempDir& dir, int num_steps, bool full = f
     << num_steps << "\n  image_size: [64, 96]\n  train_iters: 3\n  scale_iters: " << (full ? 1 : 0)
     << "\n"
        "  num_workers: 0\n  save_latest_ckpt_freq: 1\n  save_ckpt_freq: 1000\n  log_freq: 1\n"
-       "  val_freq: 1000\n  dist_timeout_s: "
+       "  val_freq: 1000\n"
+       "dist:\n  timeout_s: "
     << kDistTimeoutS
     << "\n"
        "eval:\n  scale_iters: "

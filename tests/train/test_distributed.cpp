@@ -14,6 +14,7 @@
 #include <torch/torch.h>
 #include <unistd.h>
 
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -34,6 +35,8 @@
 #include "golden.h"
 #include "infer/predictor_test_util.h"
 #include "io/checkpoint.h"
+#include "io/config_cli.h"
+#include "io/config_test_util.h"
 #include "io/formats.h"
 #include "models/defom_stereo.h"
 #include "models/fill.h"
@@ -166,24 +169,44 @@ TEST(Distributed, GlooAveragesGradientsAndBroadcasts) {
 
 // ---- SyncBatchNorm ---------------------------------------------------------------------------
 
-TEST(Distributed, EnvironmentAndValidation) {
+// The dist section from torchrun's environment, then defom_train's flags (which win); the -1
+// defaults resolved by dist_options; the ranges checked by the configuration.
+TEST(Distributed, EnvironmentFlagsAndValidation) {
+  const auto resolve = [](std::vector<std::string> args) {
+    CLI::App app("test");
+    ConfigOptions opts;
+    add_config_options(app, opts);
+    add_distributed_options(app, opts, "Distributed");
+    std::vector<char*> argv{const_cast<char*>("defom_train")};
+    for (std::string& a : args) argv.push_back(a.data());
+    app.parse(static_cast<int>(argv.size()), argv.data());
+    return resolve_config(opts);
+  };
   ::setenv("WORLD_SIZE", "4", 1);
   ::setenv("RANK", "2", 1);
   ::setenv("MASTER_ADDR", "10.0.0.1", 1);
   ::setenv("MASTER_PORT", "1234", 1);
-  auto o = train::dist_options_from_env();
+  auto o = train::dist_options(resolve({}).dist);
   EXPECT_EQ(o.world_size, 4);
   EXPECT_EQ(o.rank, 2);
   EXPECT_EQ(o.local_rank, 2);
   EXPECT_EQ(o.local_world_size, 4);
   EXPECT_EQ(o.master_addr, "10.0.0.1");
   EXPECT_EQ(o.master_port, 1234);
-  EXPECT_NO_THROW(o.validate());
-  o.rank = 4;
-  EXPECT_THROW(o.validate(), train::DistributedError);
+  EXPECT_DOUBLE_EQ(o.timeout_s, 1800);
+  o = train::dist_options(resolve({"--rank", "3", "--set", "dist.timeout_s=5"}).dist);
+  EXPECT_EQ(o.rank, 3);
+  EXPECT_EQ(o.local_rank, 3);
+  EXPECT_DOUBLE_EQ(o.timeout_s, 5);
+  std::string msg = defom::testing::config_error_of([&] { resolve({"--rank", "4"}); });
+  EXPECT_NE(msg.find("dist.rank = 4"), std::string::npos) << msg;
+  EXPECT_NE(msg.find("0 to dist.world_size - 1"), std::string::npos) << msg;
   ::setenv("RANK", "x", 1);
-  EXPECT_THROW(train::dist_options_from_env(), train::DistributedError);
+  msg = defom::testing::config_error_of([&] { resolve({}); });
+  EXPECT_NE(msg.find("environment variable RANK='x'"), std::string::npos) << msg;
   for (const char* v : {"WORLD_SIZE", "RANK", "MASTER_ADDR", "MASTER_PORT"}) ::unsetenv(v);
+  msg = defom::testing::config_error_of([&] { resolve({"--set", "train.dist_timeout_s=3"}); });
+  EXPECT_NE(msg.find("renamed dist.timeout_s"), std::string::npos) << msg;
 }
 
 // Where Gloo listens: MASTER_ADDR 127.0.0.1 means this machine; a name is resolved and the
@@ -319,7 +342,7 @@ TEST(DistributedTrain, AMissingPeerTimesOut) {
   auto args = train_args(config, dir.str(), "alone");
   // The timeout is what this test is about, and no peer exists: a short one decides nothing
   // that a slow machine would change.
-  args.insert(args.end(), {"--set", "train.dist_timeout_s=3"});
+  args.insert(args.end(), {"--set", "dist.timeout_s=3"});
   const auto t0 = std::chrono::steady_clock::now();
   Child r0 = spawn(args, rank_env(0, 2, free_port()), dir.file("rank0.log"));
   ASSERT_GT(r0.pid, 0);
@@ -391,7 +414,7 @@ TEST(DistributedTrain, ShardedValidationEqualsOneProcess) {
   EXPECT_GT(epe, 0.0);
 }
 
-// A validation longer than train.dist_timeout_s does not stop the run: a rank that has done its
+// A validation longer than dist.timeout_s does not stop the run: a rank that has done its
 // share waits for the others' for as long as they report images done, not for a fixed time
 // (before sharding, rank 1 waited in its next all-reduce while rank 0 validated alone, and the
 // collective timed out). The trainer's test hook DEFOM_TEST_VALIDATION_DELAY_S, set for rank 0

@@ -18,10 +18,10 @@ namespace defom::models {
 bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w);
 
 // Whether it is faster than oneDNN's direct convolution here: at least kWinogradMinChannels
-// input and output channels and kWinogradMinTiles 4x4 output tiles in the batch. Measured
-// forward + backward on a 2-core AVX2 host (batch 2 unless said): 384->256 at 32x64 1.9x, at
-// 136x240 (batch 1) 2.3x, 128->127 at 64x128 1.4x; 384->256 at 16x32 (64 tiles) 1.0x, at 8x16
-// 0.5x; 64->64 at 64x128 0.7x.
+// input and output channels and kWinogradMinTiles 4x4 output tiles in the batch (thresholds from
+// forward + backward timings by shape on an AVX2 host: the fewer products pay on wide layers
+// with many tiles, and lose to the transforms' memory traffic on narrow or small ones;
+// docs/performance.md gives the commands that measure them).
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w);
 constexpr int64_t kWinogradMinChannels = 96;
 constexpr int64_t kWinogradMinTiles = 128;

@@ -1,4 +1,4 @@
-#include "eval/visualize.h"
+#include "viz/visualize.h"
 
 #include <algorithm>
 #include <array>
@@ -12,7 +12,7 @@
 #include "io/formats.h"
 #include "util/cv_maps.h"
 
-namespace defom::eval {
+namespace defom::viz {
 
 using util::as_binary_mask;
 using util::as_float_map;
@@ -64,29 +64,6 @@ cv::Vec3b kitti_color(float val) {
     return static_cast<unsigned char>(std::clamp(v, 0.0, 255.0));
   };
   return cv::Vec3b(channel(2), channel(1), channel(0));
-}
-
-cv::Mat left_to_bgr8(const cv::Mat& left) {
-  if (left.empty() || left.dims != 2 || (left.channels() != 1 && left.channels() != 3)) {
-    throw std::invalid_argument("make_panel: left image must be a 1- or 3-channel image");
-  }
-  cv::Mat u8;
-  left.convertTo(u8, CV_8U);  // rounds and saturates
-  cv::Mat bgr;
-  cv::cvtColor(u8, bgr, u8.channels() == 3 ? cv::COLOR_RGB2BGR : cv::COLOR_GRAY2BGR);
-  return bgr;
-}
-
-void draw_label(cv::Mat& tile, const std::string& text) {
-  const double scale = std::max(0.35, tile.rows / 500.0);
-  const int thick = std::max(1, static_cast<int>(std::lround(scale * 1.5)));
-  int baseline = 0;
-  const cv::Size ts = cv::getTextSize(text, cv::FONT_HERSHEY_SIMPLEX, scale, thick, &baseline);
-  const cv::Point org(4, 4 + ts.height);
-  cv::putText(tile, text, org, cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(0, 0, 0), thick + 2,
-              cv::LINE_AA);
-  cv::putText(tile, text, org, cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(255, 255, 255), thick,
-              cv::LINE_AA);
 }
 
 }  // namespace
@@ -194,40 +171,6 @@ cv::Mat colorize_error(const cv::Mat& pred_in, const cv::Mat& gt_in, const cv::M
   return out;
 }
 
-cv::Mat make_panel(const cv::Mat& left, const cv::Mat& pred_in, const cv::Mat& gt_in,
-                   const cv::Mat& valid, const PanelOptions& opts) {
-  const cv::Mat pred = as_float_map(pred_in, "make_panel: prediction");
-  cv::Mat gt;
-  if (!gt_in.empty()) gt = as_float_map(gt_in, "make_panel: ground truth");
-  if (left.size() != pred.size() || (!gt.empty() && gt.size() != pred.size())) {
-    throw std::invalid_argument(
-        "make_panel: left image, prediction and ground truth must have "
-        "the same size");
-  }
-  float max_disp = 0.f;
-  if (opts.max_disp) {
-    max_disp = *opts.max_disp;
-  } else {
-    max_disp = gt.empty() ? auto_max_disparity(pred) : auto_max_disparity(gt, valid);
-  }
-  std::vector<std::pair<cv::Mat, std::string>> tiles;
-  tiles.emplace_back(left_to_bgr8(left), "left");
-  tiles.emplace_back(colorize_disparity(pred, max_disp, {}, opts.map), "prediction");
-  if (!gt.empty()) {
-    tiles.emplace_back(colorize_disparity(gt, max_disp, valid, opts.map), "ground truth");
-    tiles.emplace_back(colorize_error(pred, gt, valid, {}, opts.error), "error");
-  }
-  const int gap = std::max(0, opts.gap);
-  const int n = static_cast<int>(tiles.size());
-  cv::Mat panel(pred.rows, n * pred.cols + (n - 1) * gap, CV_8UC3, cv::Scalar(255, 255, 255));
-  for (int i = 0; i < n; ++i) {
-    cv::Mat tile = tiles[static_cast<std::size_t>(i)].first;
-    if (opts.labels) draw_label(tile, tiles[static_cast<std::size_t>(i)].second);
-    tile.copyTo(panel(cv::Rect(i * (pred.cols + gap), 0, pred.cols, pred.rows)));
-  }
-  return panel;
-}
-
 void write_disparity_png_color(const std::string& path, const cv::Mat& disp, float max_disp,
                                const cv::Mat& valid, ColorMap map) {
   io::write_png(path, colorize_disparity(disp, max_disp, valid, map));
@@ -236,11 +179,6 @@ void write_disparity_png_color(const std::string& path, const cv::Mat& disp, flo
 void write_error_png(const std::string& path, const cv::Mat& pred, const cv::Mat& gt,
                      const cv::Mat& valid, const cv::Mat& region, const ErrorMapOptions& opts) {
   io::write_png(path, colorize_error(pred, gt, valid, region, opts));
-}
-
-void write_panel_png(const std::string& path, const cv::Mat& left, const cv::Mat& pred,
-                     const cv::Mat& gt, const cv::Mat& valid, const PanelOptions& opts) {
-  io::write_png(path, make_panel(left, pred, gt, valid, opts));
 }
 
 cv::Mat colorize_depth(const cv::Mat& depth_m, double min_depth, double max_depth) {
@@ -299,4 +237,4 @@ void write_depth_png_color(const std::string& path, const cv::Mat& depth_m, doub
   io::write_png(path, colorize_depth(depth_m, min_depth, max_depth));
 }
 
-}  // namespace defom::eval
+}  // namespace defom::viz

@@ -12,8 +12,7 @@
 //  Invalid pixels (mask not set, or d not finite) are black (0, 0, 0).
 //  The range: [0, max_disp]; when max_disp is not given, auto_max_disparity(): the 99th
 //  percentile (nearest rank) of the finite, valid, positive values of the reference map (the
-//  ground truth when there is one, else the prediction), or 1 if there are none. A panel uses
-//  one range for prediction and ground truth.
+//  ground truth when there is one, else the prediction), or 1 if there are none.
 //
 // Error colours (colorize_error): the KITTI devkit's log-colour error map
 // (DisparityImage::errorImage with log_colors = true): n = min(e / abs_thresh,
@@ -30,10 +29,9 @@
 #pragma once
 
 #include <opencv2/core.hpp>
-#include <optional>
 #include <string>
 
-namespace defom::eval {
+namespace defom::viz {
 
 enum class ColorMap { kTurbo, kKitti };
 
@@ -63,20 +61,6 @@ cv::Mat colorize_error(const cv::Mat& pred, const cv::Mat& gt, const cv::Mat& va
 // The devkit's colour (BGR) for a normalised error n (see above).
 cv::Vec3b error_color(double normalized_error);
 
-struct PanelOptions {
-  std::optional<float> max_disp;  // default: auto_max_disparity of gt (else pred)
-  ColorMap map = ColorMap::kTurbo;
-  ErrorMapOptions error;
-  int gap = 4;         // white pixels between tiles
-  bool labels = true;  // "left", "prediction", "ground truth", "error" in the corner
-};
-
-// A row of tiles for figures: left image | prediction | ground truth | error map (the last
-// two only when gt is given). `left`: CV_32FC3 / CV_8UC3 in RGB order, 0..255 (as
-// io::read_image_rgb returns), or 1-channel gray; all inputs of the same size.
-cv::Mat make_panel(const cv::Mat& left, const cv::Mat& pred, const cv::Mat& gt = {},
-                   const cv::Mat& valid = {}, const PanelOptions& opts = {});
-
 // Depth (CV_32FC1, metres; inf/NaN/<= 0 = invalid, black) coloured by inverse depth with the
 // Turbo map (near = red, far = blue) over [min_depth, max_depth], with a legend bar on the right
 // labelled in metres. min/max <= 0: the 1st/99th percentiles of the valid depths.
@@ -90,8 +74,5 @@ void write_error_png(const std::string& path, const cv::Mat& pred, const cv::Mat
                      const ErrorMapOptions& opts = {});
 void write_depth_png_color(const std::string& path, const cv::Mat& depth_m, double min_depth = 0,
                            double max_depth = 0);
-void write_panel_png(const std::string& path, const cv::Mat& left, const cv::Mat& pred,
-                     const cv::Mat& gt = {}, const cv::Mat& valid = {},
-                     const PanelOptions& opts = {});
 
-}  // namespace defom::eval
+}  // namespace defom::viz

@@ -8,13 +8,11 @@
 #include <string>
 #include <vector>
 
-#include "eval/visualize.h"
-#include "eval_test_util.h"
+#include "eval/eval_test_util.h"
 #include "test_util.h"
+#include "viz/visualize.h"
 
-namespace fs = std::filesystem;
-using defom::testing::TempDir;
-using namespace defom::eval;
+using namespace defom::viz;
 
 namespace {
 
@@ -134,50 +132,4 @@ TEST(Visualize, ErrorMapDilationLikeTheDevkit) {
   for (int y = 0; y < 3; ++y) {
     for (int x = 0; x < 3; ++x) EXPECT_EQ(px(dil, x, y), error_color(0.0)) << y << "," << x;
   }
-}
-
-TEST(Visualize, PanelLayoutAndFiles) {
-  const int h = 6, w = 5;
-  cv::Mat left(h, w, CV_32FC3, cv::Scalar(10, 20, 30));  // RGB
-  cv::Mat gt(h, w, CV_32FC1, cv::Scalar(8.f)), pred(h, w, CV_32FC1, cv::Scalar(9.f));
-  PanelOptions o;
-  o.labels = false;
-  o.gap = 2;
-  const cv::Mat p = make_panel(left, pred, gt, {}, o);
-  ASSERT_EQ(p.type(), CV_8UC3);
-  EXPECT_EQ(p.rows, h);
-  EXPECT_EQ(p.cols, 4 * w + 3 * 2);
-  EXPECT_EQ(px(p, 0), cv::Vec3b(30, 20, 10));     // RGB -> BGR
-  EXPECT_EQ(px(p, w), cv::Vec3b(255, 255, 255));  // the gap
-  // One range for prediction and GT: GT's 99th percentile = 8, so pred 9 is clamped to the top.
-  EXPECT_EQ(px(p, w + 2), turbo(255));
-  EXPECT_EQ(px(p, 2 * (w + 2)), turbo(255));
-  EXPECT_EQ(px(p, 3 * (w + 2)), error_color(1.0 / 3));  // e = 1 -> n = min(1/3, 2.5)
-  // Without GT: two tiles.
-  EXPECT_EQ(make_panel(left, pred, {}, {}, o).cols, 2 * w + 2);
-  o.max_disp = 18.f;
-  EXPECT_EQ(px(make_panel(left, pred, gt, {}, o), w + 2), turbo(128));  // round(9/18*255)
-  // Labels draw something without changing the size.
-  const cv::Mat labelled = make_panel(cv::Mat(60, 120, CV_8UC1, cv::Scalar(0)),
-                                      cv::Mat(60, 120, CV_32FC1, cv::Scalar(1.f)));
-  EXPECT_EQ(labelled.cols, 2 * 120 + 4);
-  EXPECT_THROW(make_panel(left, cv::Mat(h + 1, w, CV_32FC1, cv::Scalar(1.f))),
-               std::invalid_argument);
-
-  TempDir dir("visualize");
-  write_panel_png(dir.file("figs/panel.png"), left, pred, gt, {}, o);
-  const cv::Mat back = cv::imread(dir.file("figs/panel.png"), cv::IMREAD_UNCHANGED);
-  ASSERT_FALSE(back.empty());
-  const cv::Mat diff = back != make_panel(left, pred, gt, {}, o);
-  EXPECT_EQ(cv::countNonZero(diff.reshape(1)), 0);
-  write_disparity_png_color(dir.file("d.png"), gt, 16.f);
-  const cv::Mat dback = cv::imread(dir.file("d.png"), cv::IMREAD_UNCHANGED);
-  EXPECT_EQ(px(dback, 0), turbo(128));
-  write_error_png(dir.file("e.png"), pred, gt, {});
-  EXPECT_EQ(px(cv::imread(dir.file("e.png"), cv::IMREAD_UNCHANGED), 0), error_color(1.0 / 3));
-  int files = 0;
-  for (const auto& e : fs::recursive_directory_iterator(dir.path())) {
-    if (e.is_regular_file()) ++files;
-  }
-  EXPECT_EQ(files, 3);  // no temporary files left behind
 }

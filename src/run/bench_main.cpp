@@ -1,0 +1,110 @@
+// defom_bench (apps/defom_bench.cpp calls bench_main): forward time per stage, GFLOP/s against the
+// machine's convolution peak, peak RSS;
+// --train: the training step by phase; --loader: the training data loader's throughput.
+#include <torch/torch.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <iostream>
+#include <tuple>
+
+#include "io/config_cli.h"
+#include "models/runtime.h"
+#include "run/app.h"
+#include "run/mains.h"
+#include "tools/bench.h"
+#include "tools/bench_train.h"
+#include "train/step.h"
+
+namespace defom::run {
+
+int bench_main(int argc, char** argv) {
+  App a("defom_bench",
+        "defom_bench: time the DEFOM-Stereo forward (test mode, deterministic weights) per stage;\n"
+        "--train: one training step instead (random images, dense ground truth, AdamW; default "
+        "batch 2, 256x512, train.train_iters/scale_iters, train.bn_mode, train.channels_last); "
+        "--loader N: N batches of the real training loader (train.* data, crop, workers)",
+        "  defom_bench --size 544x960\n"
+        "  defom_bench --train --size 256x512 --batch 2 --set model.winograd=true --vs-direct");
+  CLI::App& app = a.cli();
+  ConfigOptions& config_opts = a.config_options();
+  defom::tools::BenchOptions opts;
+  std::vector<std::string> sizes;
+  bool train = false;
+  int loader_batches = 0;
+  auto* train_flag = app.add_flag("--train", train, "time the training step (see above)");
+  app.add_option("--loader", loader_batches, "time N batches of the training data loader")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--size", sizes, "HxW, repeatable (default 544x960; --train: 256x512)");
+  defom::add_iteration_options(app, config_opts);
+  app.add_option("--warmup", opts.warmup, "warm-up forwards (the first also counts FLOPs)")
+      ->capture_default_str();
+  app.add_option("--repeats", opts.repeats, "timed forwards")->capture_default_str();
+  app.add_option("--batch", opts.batch, "batch size")->capture_default_str();
+  a.add_threads_option();
+  // The default layout is the faster one on this CPU, as the Predictor's (models/runtime.h).
+  opts.channels_last = defom::models::channels_last_is_faster();
+  app.add_flag("!--nchw", opts.channels_last,
+               "NCHW convolutions (default: the faster layout here, as defom_infer: "
+               "channels-last with AVX-512, else NCHW; --train: train.channels_last)");
+  app.add_flag("--channels-last", opts.channels_last, "channels-last convolutions");
+  app.add_option(
+      "--ops", opts.top_ops,
+      "after timing, profile one more forward (--train: step) and print the N slowest operators");
+  app.add_flag("!--no-peak", opts.measure_peak, "skip the reference convolution measurement");
+  bool vs_direct = false;
+  app.add_flag("--vs-direct", vs_direct,
+               "--train: also time the direct NCHW fp32 step, its steps alternating with these, "
+               "and print the speed-up")
+      ->needs(train_flag);
+  return a.run(argc, argv, [&]() -> int {
+    const auto resolved = a.resolve_config();
+    if (!resolved) return 0;
+    const Config& cfg = *resolved;
+    opts.iters = cfg.eval.valid_iters;
+    opts.scale_iters = cfg.eval.scale_iters;
+    a.configure_runtime(cfg);
+    if (!sizes.empty()) {
+      opts.sizes.clear();
+      for (const auto& s : sizes) {
+        // The same HxW rule as defom_synth's --size: two numbers and nothing after them.
+        int h = 0, w = 0;
+        char tail = 0;
+        if (std::sscanf(s.c_str(), "%dx%d%c", &h, &w, &tail) != 2)
+          throw std::invalid_argument("--size " + s + ": expected HxW");
+        opts.sizes.emplace_back(h, w);
+      }
+    }
+    if (loader_batches > 0) {
+      defom::tools::run_loader_benchmark(cfg, loader_batches, std::cout);
+      if (!train) return 0;
+    }
+    if (train) {
+      defom::tools::TrainBenchOptions t;
+      if (!sizes.empty()) std::tie(t.height, t.width) = opts.sizes.front();
+      if (app.count("--batch")) t.batch = opts.batch;
+      if (app.count("--iters") || app.count("--scale-iters"))
+        throw std::invalid_argument(
+            "--iters and --scale-iters set the test-mode iterations (eval.valid_iters, "
+            "eval.scale_iters); the training step runs train.train_iters and train.scale_iters: "
+            "use --set train.train_iters=N --set train.scale_iters=M");
+      t.iters = cfg.train.train_iters;
+      t.scale_iters = cfg.train.scale_iters;
+      t.warmup = opts.warmup;
+      t.repeats = opts.repeats;
+      t.channels_last = app.count("--nchw") || app.count("--channels-last")
+                            ? opts.channels_last
+                            : defom::models::use_channels_last(cfg.train.channels_last);
+      t.bn_frozen = defom::train::batch_norm_frozen_at(cfg.train, 0);  // a run's first step
+      t.measure_peak = opts.measure_peak;
+      t.top_ops = opts.top_ops;
+      t.vs_direct = vs_direct;
+      defom::tools::run_train_benchmark(cfg.model, t, std::cout);
+      return 0;
+    }
+    defom::tools::run_benchmark(cfg.model, opts, std::cout);
+    return 0;
+  });
+}
+
+}  // namespace defom::run
