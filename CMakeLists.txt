@@ -38,8 +38,8 @@ set(DEFOM_WARNINGS -Wall -Wextra)
 #                   the pictures of disparities and errors (viz/)
 #   defomlib_io     checkpoints and tensor files (LibTorch)
 #   defomlib_models / defomlib_data / defomlib_infer / defomlib_eval / defomlib_train
-#   defomlib_tools  the quickstart demo and the benchmark driver (src/tools/)
-#   defomlib_run    each binary's flags and workflow (src/run/; apps/*.cpp call it)
+#   defomlib_run    each binary's flags and workflow (src/run/; apps/*.cpp call it), with the
+#                   quickstart demo's and the benchmarks' work
 function(defom_library name)
   set(srcs)
   foreach(pattern ${ARGN})
@@ -85,13 +85,10 @@ target_link_libraries(defomlib_train PUBLIC defomlib_eval)
 # declares it only under USE_C10D_GLOO and includes <gloo/...> (Debian's libgloo-dev).
 target_compile_definitions(defomlib_train PRIVATE USE_C10D_GLOO USE_DISTRIBUTED)
 
-defom_library(defomlib_tools tools/*.cpp)
-# tools/bench_train.cpp times train_step.
-target_link_libraries(defomlib_tools PUBLIC defomlib_train)
-
 # src/run/: each binary's flags and workflow (run::App, io/config_cli) over the libraries above.
 defom_library(defomlib_run run/*.cpp)
-target_link_libraries(defomlib_run PUBLIC defomlib_tools)
+# run/bench_train.cpp times train_step.
+target_link_libraries(defomlib_run PUBLIC defomlib_train)
 
 add_library(defom INTERFACE)
 target_link_libraries(defom INTERFACE defomlib_run)

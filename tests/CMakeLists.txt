@@ -36,7 +36,7 @@ defom_test(test_data defomlib_data data/*.cpp)
 defom_test(test_eval defomlib_eval eval/*.cpp)
 defom_test(test_train defomlib_train train/*.cpp)
 defom_test(test_infer defomlib_eval infer/*.cpp)
-defom_test(test_tools defomlib_tools tools/*.cpp)
+defom_test(test_run defomlib_run run/*.cpp)
 
 # train/test_kill_during_checkpoint.cpp and train/test_sweep_cli.cpp run the real defom_train and
 # defom_sweep binaries.

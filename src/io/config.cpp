@@ -1,6 +1,7 @@
 // Configuration: defaults -> YAML files (with `include:`) -> `a.b=c` overrides -> validate.
-// This file reads YAML and `--set` assignments onto a Config; the one table of keys (fields()),
-// equality and printing are in io/config_schema.cpp, the checks in io/config_validate.cpp.
+// This file reads YAML and `--set` assignments onto a Config; the one table of keys (fields())
+// is io/config_keys.cpp, equality and printing are in io/config_schema.cpp, the checks in
+// io/config_validate.cpp.
 #include "io/config.h"
 
 #include <yaml-cpp/yaml.h>

@@ -1,10 +1,11 @@
-// Internal to the configuration (io/config.cpp, io/config_schema.cpp, io/config_validate.cpp):
-// the one table of keys that parsing, printing, equality and suggestions walk, and what the
-// YAML loader and the validator share. Torch- and YAML-free.
+// Internal to the configuration (io/config.cpp, io/config_keys.cpp, io/config_schema.cpp,
+// io/config_validate.cpp): the one table of keys that parsing, printing, equality and
+// suggestions walk, and what the YAML loader and the validator share. Torch- and YAML-free.
 #pragma once
 
 #include <map>
 #include <string>
+#include <utility>
 #include <variant>
 #include <vector>
 
@@ -22,7 +23,7 @@ using Accessor =
                  BnMode& (*)(Config&), MemoryFormat& (*)(Config&), MiddleburyRes& (*)(Config&),
                  OnError& (*)(Config&)>;
 
-// The words of an enumerated key (io/config_schema.cpp): each value's first word is the one
+// The words of an enumerated key (io/config_keys.cpp): each value's first word is the one
 // printed, later words of the same value are accepted spellings (eval.middlebury_res: half = H);
 // `expected` is what an error says the key must be.
 template <class E>
@@ -30,6 +31,26 @@ struct EnumWords {
   static const std::vector<std::pair<E, const char*>>& words();
   static const char* expected();
 };
+// The specializations io/config_keys.cpp defines, declared for every file that uses them.
+#define DEFOM_DECLARE_ENUM_WORDS(E)                                    \
+  template <>                                                          \
+  const std::vector<std::pair<E, const char*>>& EnumWords<E>::words(); \
+  template <>                                                          \
+  const char* EnumWords<E>::expected();
+DEFOM_DECLARE_ENUM_WORDS(Precision)
+DEFOM_DECLARE_ENUM_WORDS(BnMode)
+DEFOM_DECLARE_ENUM_WORDS(MemoryFormat)
+DEFOM_DECLARE_ENUM_WORDS(MiddleburyRes)
+DEFOM_DECLARE_ENUM_WORDS(OnError)
+#undef DEFOM_DECLARE_ENUM_WORDS
+
+// The word of `value` (its first one).
+template <class E>
+std::string enum_word(E value) {
+  for (const auto& [v, w] : EnumWords<E>::words())
+    if (v == value) return w;
+  return "?";
+}
 // The value `word` names, or false.
 template <class E>
 bool parse_enum_word(const std::string& word, E& out) {
@@ -46,7 +67,7 @@ struct Field {
   std::string key() const { return std::string(section) + "." + name; }
 };
 
-// Every key of every section, in to_yaml order (io/config_schema.cpp).
+// Every key of every section, in to_yaml order (io/config_keys.cpp).
 const std::vector<Field>& fields();
 
 // The keys of one data.custom.<name> entry, in printing order.

@@ -20,7 +20,7 @@ namespace {
 
 // A named stage of the forward ("defom::dav2", "defom::lookups", ...) as a LibTorch
 // RecordFunction range (RecordScope::USER_SCOPE): defom_bench times them with a callback
-// (tools/bench.cpp, stage_seconds); with no callback registered a range costs one check.
+// (run/bench.cpp, stage_seconds); with no callback registered a range costs one check.
 class StageRange {
  public:
   explicit StageRange(const char* name) {

@@ -11,9 +11,9 @@
 #include "io/config_cli.h"
 #include "models/runtime.h"
 #include "run/app.h"
+#include "run/bench.h"
+#include "run/bench_train.h"
 #include "run/mains.h"
-#include "tools/bench.h"
-#include "tools/bench_train.h"
 #include "train/step.h"
 
 namespace defom::run {
@@ -28,7 +28,7 @@ int bench_main(int argc, char** argv) {
         "  defom_bench --train --size 256x512 --batch 2 --set model.winograd=true --vs-direct");
   CLI::App& app = a.cli();
   ConfigOptions& config_opts = a.config_options();
-  defom::tools::BenchOptions opts;
+  defom::run::BenchOptions opts;
   std::vector<std::string> sizes;
   bool train = false;
   int loader_batches = 0;
@@ -76,11 +76,11 @@ int bench_main(int argc, char** argv) {
       }
     }
     if (loader_batches > 0) {
-      defom::tools::run_loader_benchmark(cfg, loader_batches, std::cout);
+      defom::run::run_loader_benchmark(cfg, loader_batches, std::cout);
       if (!train) return 0;
     }
     if (train) {
-      defom::tools::TrainBenchOptions t;
+      defom::run::TrainBenchOptions t;
       if (!sizes.empty()) std::tie(t.height, t.width) = opts.sizes.front();
       if (app.count("--batch")) t.batch = opts.batch;
       if (app.count("--iters") || app.count("--scale-iters"))
@@ -99,10 +99,10 @@ int bench_main(int argc, char** argv) {
       t.measure_peak = opts.measure_peak;
       t.top_ops = opts.top_ops;
       t.vs_direct = vs_direct;
-      defom::tools::run_train_benchmark(cfg.model, t, std::cout);
+      defom::run::run_train_benchmark(cfg.model, t, std::cout);
       return 0;
     }
-    defom::tools::run_benchmark(cfg.model, opts, std::cout);
+    defom::run::run_benchmark(cfg.model, opts, std::cout);
     return 0;
   });
 }

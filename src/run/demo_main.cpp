@@ -15,8 +15,8 @@
 #include "io/formats.h"
 #include "models/runtime.h"
 #include "run/app.h"
+#include "run/demo.h"
 #include "run/mains.h"
-#include "tools/demo.h"
 #include "util/atomic_file.h"
 #include "viz/visualize.h"
 
@@ -54,12 +54,12 @@ int demo_main(int argc, char** argv) {
     a.configure_runtime(cfg);
     namespace fs = std::filesystem;
     fs::create_directories(out);
-    auto pair = defom::tools::load_real_pair(left, right, gt, scale);
+    auto pair = defom::run::load_real_pair(left, right, gt, scale);
     const std::string real_name = fs::path(left).stem().string();
-    auto protocol = defom::tools::real_pair_protocol(real_name);
+    auto protocol = defom::run::real_pair_protocol(real_name);
     std::shared_ptr<defom::data::StereoDataset> synth;
     if (!no_synthetic) synth = defom::data::make_eval_dataset("things", cfg.data);
-    std::vector<defom::tools::DemoRow> rows;
+    std::vector<defom::run::DemoRow> rows;
     nlohmann::json doc_json;
     const float max_disp = viz::auto_max_disparity(pair.gt, pair.gt > 0);
     cv::Mat valid = defom::eval::valid_mask(pair.gt, {}, protocol);
@@ -68,7 +68,7 @@ int demo_main(int argc, char** argv) {
       defom::infer::PredictorOptions popts;
       popts.ckpt = ckpts[i];
       defom::infer::Predictor predictor(cfg, popts);
-      defom::tools::DemoRow row;
+      defom::run::DemoRow row;
       row.name = name;
       if (synth) {
         defom::eval::EvaluateOptions eo;
@@ -90,8 +90,8 @@ int demo_main(int argc, char** argv) {
                            {}, eopts);
       rows.push_back(std::move(row));
     }
-    auto sgbm = defom::tools::sgbm_disparity(pair, static_cast<int>(max_disp * 1.25) + 16);
-    defom::tools::DemoRow srow;
+    auto sgbm = defom::run::sgbm_disparity(pair, static_cast<int>(max_disp * 1.25) + 16);
+    defom::run::DemoRow srow;
     srow.name = "OpenCV StereoSGBM";
     // SGBM leaves holes; they are scored as its 0 output (no invalid-pixel discount).
     srow.real = defom::eval::evaluate_image(sgbm, pair.gt, {}, protocol, {}, real_name);
@@ -101,8 +101,8 @@ int demo_main(int argc, char** argv) {
     viz::write_disparity_png_color(out + "/" + real_name + "_gt_disp.png", pair.gt, max_disp,
                                    pair.gt > 0);
     defom::io::write_image_rgb(out + "/" + real_name + "_left.png", pair.left);
-    const auto table = defom::tools::demo_table(
-        rows, real_name + " (x" + std::to_string(scale).substr(0, 4) + ")");
+    const auto table =
+        defom::run::demo_table(rows, real_name + " (x" + std::to_string(scale).substr(0, 4) + ")");
     doc_json["table"] = table;
     defom::util::write_file_atomic(out + "/results.json", doc_json.dump(2) + "\n");
     std::cout << "\n" << table << "\nPNGs and results.json in " << out << "/\n";

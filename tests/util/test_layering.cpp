@@ -16,8 +16,8 @@ namespace {
 // The layers, lowest first; folders of one layer do not include each other.
 const std::map<std::string, int>& layers() {
   static const std::map<std::string, int> l = {
-      {"util", 0},  {"io", 1},   {"geometry", 2}, {"viz", 2},   {"models", 3}, {"data", 3},
-      {"infer", 4}, {"eval", 5}, {"train", 6},    {"tools", 7}, {"run", 8}};
+      {"util", 0}, {"io", 1},    {"geometry", 2}, {"viz", 2},   {"models", 3},
+      {"data", 3}, {"infer", 4}, {"eval", 5},     {"train", 6}, {"run", 7}};
   return l;
 }
 

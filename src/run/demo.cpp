@@ -1,4 +1,4 @@
-#include "tools/demo.h"
+#include "run/demo.h"
 
 #include <iomanip>
 #include <opencv2/calib3d.hpp>
@@ -7,7 +7,7 @@
 
 #include "io/formats.h"
 
-namespace defom::tools {
+namespace defom::run {
 
 RealPair load_real_pair(const std::string& left, const std::string& right, const std::string& gt8,
                         double scale) {
@@ -91,4 +91,4 @@ std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real
   return o.str();
 }
 
-}  // namespace defom::tools
+}  // namespace defom::run

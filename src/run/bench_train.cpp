@@ -1,4 +1,4 @@
-#include "tools/bench_train.h"
+#include "run/bench_train.h"
 
 #include <torch/torch.h>
 
@@ -10,11 +10,11 @@
 #include "data/loader.h"
 #include "models/defom_stereo.h"
 #include "models/fill.h"
-#include "tools/bench.h"
+#include "run/bench.h"
 #include "train/step.h"
 #include "util/clock.h"
 
-namespace defom::tools {
+namespace defom::run {
 
 namespace {
 
@@ -176,4 +176,4 @@ LoaderBenchResult run_loader_benchmark(const Config& cfg, int batches, std::ostr
   return r;
 }
 
-}  // namespace defom::tools
+}  // namespace defom::run

@@ -5,9 +5,9 @@
 
 #include <sstream>
 
+#include "run/bench_train.h"
 #include "synth_util.h"
 #include "test_util.h"
-#include "tools/bench_train.h"
 
 using namespace defom;
 
@@ -22,8 +22,8 @@ ModelConfig tiny_model() {
   return cfg;
 }
 
-tools::TrainBenchOptions tiny_step() {
-  tools::TrainBenchOptions o;
+run::TrainBenchOptions tiny_step() {
+  run::TrainBenchOptions o;
   o.batch = 1;
   o.height = 32;
   o.width = 64;
@@ -41,7 +41,7 @@ TEST(TrainBench, PhasesAccountForTheStep) {
   o.warmup = 0;  // the FLOP-counting forward warms up
   o.repeats = 2;
   std::ostringstream log;
-  const auto r = tools::run_train_benchmark(cfg, o, log);
+  const auto r = run::run_train_benchmark(cfg, o, log);
   for (double t : {r.forward, r.loss, r.backward, r.optimizer}) EXPECT_GT(t, 0.0) << log.str();
   const double phases = r.forward + r.loss + r.backward + r.optimizer;
   // The phases follow one another inside each timed step: at most the step's time (exact on any
@@ -60,7 +60,7 @@ TEST(TrainBench, OperatorProfileShowsTheBackwardByShape) {
   o.repeats = 1;
   o.top_ops = 1000;
   std::ostringstream log;
-  tools::run_train_benchmark(cfg, o, log);
+  run::run_train_benchmark(cfg, o, log);
   const auto text = log.str();
   ASSERT_NE(text.find("top operators (outermost ATen calls, one profiled step"), std::string::npos)
       << text;
@@ -83,7 +83,7 @@ TEST(TrainBench, LoaderDeliversTheBatchesItTimes) {
   cfg.train.image_size = {32, 64};
   cfg.train.num_workers = 1;
   std::ostringstream log;
-  const auto r = tools::run_loader_benchmark(cfg, 3, log);
+  const auto r = run::run_loader_benchmark(cfg, 3, log);
   EXPECT_EQ(r.samples, 6) << log.str();
   EXPECT_GT(r.samples_per_s(), 0.0);
   EXPECT_NE(log.str().find("6 samples in"), std::string::npos) << log.str();

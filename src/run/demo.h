@@ -12,7 +12,7 @@
 #include "eval/metrics.h"
 #include "infer/predictor.h"
 
-namespace defom::tools {
+namespace defom::run {
 
 struct RealPair {
   cv::Mat left, right;  // CV_32FC3 RGB 0..255, resized
@@ -41,4 +41,4 @@ struct DemoRow {
 // Markdown table: method | synthetic EPE, Bad1, Bad2, Bad3 | Aloe EPE, Bad1, Bad2, Bad3.
 std::string demo_table(const std::vector<DemoRow>& rows, const std::string& real_name);
 
-}  // namespace defom::tools
+}  // namespace defom::run

@@ -1,4 +1,4 @@
-#include "tools/bench.h"
+#include "run/bench.h"
 
 #include <ATen/record_function.h>
 #include <sys/resource.h>
@@ -14,7 +14,7 @@
 #include "models/fill.h"
 #include "util/clock.h"
 
-namespace defom::tools {
+namespace defom::run {
 
 namespace {
 
@@ -260,4 +260,4 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
   return results;
 }
 
-}  // namespace defom::tools
+}  // namespace defom::run

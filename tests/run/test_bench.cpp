@@ -1,4 +1,4 @@
-// defom_bench's forward timing (tools/bench.h): the model's stages, LibTorch RecordFunction
+// defom_bench's forward timing (run/bench.h): the model's stages, LibTorch RecordFunction
 // ranges, are timed within the forward and reported; stages a variant does not have stay at zero.
 // What is checked is what the benchmark computes and prints, never how fast anything ran (a
 // ratio of measured times changes with the machine and its load).
@@ -7,8 +7,8 @@
 #include <map>
 #include <sstream>
 
+#include "run/bench.h"
 #include "test_util.h"
-#include "tools/bench.h"
 
 using namespace defom;
 
@@ -20,7 +20,7 @@ TEST(Bench, StageRangesAccountForTheForward) {
     cfg.scale_update = full;
     cfg.hidden_dims = {32, 32, 32};
     cfg.n_gru_layers = 1;
-    tools::BenchOptions o;
+    run::BenchOptions o;
     o.sizes = {{64, 96}};
     o.iters = 3;
     o.scale_iters = full ? 1 : 0;
@@ -28,7 +28,7 @@ TEST(Bench, StageRangesAccountForTheForward) {
     o.repeats = 2;
     o.measure_peak = false;
     std::ostringstream log;
-    const auto results = tools::run_benchmark(cfg, o, log);
+    const auto results = run::run_benchmark(cfg, o, log);
     ASSERT_EQ(results.size(), 1u);
     const auto& r = results[0];
     std::map<std::string, double> stage(r.stages.begin(), r.stages.end());

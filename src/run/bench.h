@@ -9,7 +9,7 @@
 
 #include "io/config.h"
 
-namespace defom::tools {
+namespace defom::run {
 
 struct BenchOptions {
   std::vector<std::pair<int64_t, int64_t>> sizes = {{544, 960}};  // H, W
@@ -49,4 +49,4 @@ double peak_rss_gib();
 std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOptions& opts,
                                        std::ostream& log);
 
-}  // namespace defom::tools
+}  // namespace defom::run

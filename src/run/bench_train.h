@@ -9,7 +9,7 @@
 
 #include "io/config.h"
 
-namespace defom::tools {
+namespace defom::run {
 
 struct TrainBenchOptions {
   int64_t batch = 2, height = 256, width = 512;  // the reference's measurement: B=2, 256x512
@@ -47,4 +47,4 @@ struct LoaderBenchResult {
 // train.image_size, train.num_workers): `batches` batches after one untimed one.
 LoaderBenchResult run_loader_benchmark(const Config& cfg, int batches, std::ostream& log);
 
-}  // namespace defom::tools
+}  // namespace defom::run
