@@ -28,6 +28,7 @@ class App {
 
   // The tool's key flags (add_key_option and its kin) register into config_options().
   ConfigOptions& config_options() { return config_; }
+  const ConfigOptions& config_options() const { return config_; }
 
   // --threads N (intra-op threads; 0 = all cores), read by configure_runtime.
   void add_threads_option();

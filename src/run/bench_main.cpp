@@ -18,6 +18,48 @@
 
 namespace defom::run {
 
+namespace {
+
+// --size HxW, the same rule as defom_synth's: two numbers and nothing after them.
+std::vector<std::pair<int64_t, int64_t>> parse_sizes(const std::vector<std::string>& sizes) {
+  std::vector<std::pair<int64_t, int64_t>> out;
+  for (const auto& s : sizes) {
+    int h = 0, w = 0;
+    char tail = 0;
+    if (std::sscanf(s.c_str(), "%dx%d%c", &h, &w, &tail) != 2)
+      throw std::invalid_argument("--size " + s + ": expected HxW");
+    out.emplace_back(h, w);
+  }
+  return out;
+}
+
+// --train: the step of the config's training section, with the forward's flags that apply.
+TrainBenchOptions train_bench_options(const CLI::App& app, const Config& cfg,
+                                      const BenchOptions& opts, bool sized, bool vs_direct) {
+  if (app.count("--iters") || app.count("--scale-iters"))
+    throw std::invalid_argument(
+        "--iters and --scale-iters set the test-mode iterations (eval.valid_iters, "
+        "eval.scale_iters); the training step runs train.train_iters and train.scale_iters: "
+        "use --set train.train_iters=N --set train.scale_iters=M");
+  TrainBenchOptions t;
+  if (sized) std::tie(t.height, t.width) = opts.sizes.front();
+  if (app.count("--batch")) t.batch = opts.batch;
+  t.iters = cfg.train.train_iters;
+  t.scale_iters = cfg.train.scale_iters;
+  t.warmup = opts.warmup;
+  t.repeats = opts.repeats;
+  t.channels_last = app.count("--nchw") || app.count("--channels-last")
+                        ? opts.channels_last
+                        : models::use_channels_last(cfg.train.channels_last);
+  t.bn_frozen = train::batch_norm_frozen_at(cfg.train, 0);  // a run's first step
+  t.measure_peak = opts.measure_peak;
+  t.top_ops = opts.top_ops;
+  t.vs_direct = vs_direct;
+  return t;
+}
+
+}  // namespace
+
 int bench_main(int argc, char** argv) {
   App a("defom_bench",
         "defom_bench: time the DEFOM-Stereo forward (test mode, deterministic weights) per stage;\n"
@@ -64,42 +106,14 @@ int bench_main(int argc, char** argv) {
     opts.iters = cfg.eval.valid_iters;
     opts.scale_iters = cfg.eval.scale_iters;
     a.configure_runtime(cfg);
-    if (!sizes.empty()) {
-      opts.sizes.clear();
-      for (const auto& s : sizes) {
-        // The same HxW rule as defom_synth's --size: two numbers and nothing after them.
-        int h = 0, w = 0;
-        char tail = 0;
-        if (std::sscanf(s.c_str(), "%dx%d%c", &h, &w, &tail) != 2)
-          throw std::invalid_argument("--size " + s + ": expected HxW");
-        opts.sizes.emplace_back(h, w);
-      }
-    }
+    if (!sizes.empty()) opts.sizes = parse_sizes(sizes);
     if (loader_batches > 0) {
       defom::run::run_loader_benchmark(cfg, loader_batches, std::cout);
       if (!train) return 0;
     }
     if (train) {
-      defom::run::TrainBenchOptions t;
-      if (!sizes.empty()) std::tie(t.height, t.width) = opts.sizes.front();
-      if (app.count("--batch")) t.batch = opts.batch;
-      if (app.count("--iters") || app.count("--scale-iters"))
-        throw std::invalid_argument(
-            "--iters and --scale-iters set the test-mode iterations (eval.valid_iters, "
-            "eval.scale_iters); the training step runs train.train_iters and train.scale_iters: "
-            "use --set train.train_iters=N --set train.scale_iters=M");
-      t.iters = cfg.train.train_iters;
-      t.scale_iters = cfg.train.scale_iters;
-      t.warmup = opts.warmup;
-      t.repeats = opts.repeats;
-      t.channels_last = app.count("--nchw") || app.count("--channels-last")
-                            ? opts.channels_last
-                            : defom::models::use_channels_last(cfg.train.channels_last);
-      t.bn_frozen = defom::train::batch_norm_frozen_at(cfg.train, 0);  // a run's first step
-      t.measure_peak = opts.measure_peak;
-      t.top_ops = opts.top_ops;
-      t.vs_direct = vs_direct;
-      defom::run::run_train_benchmark(cfg.model, t, std::cout);
+      run_train_benchmark(cfg.model, train_bench_options(app, cfg, opts, !sizes.empty(), vs_direct),
+                          std::cout);
       return 0;
     }
     defom::run::run_benchmark(cfg.model, opts, std::cout);

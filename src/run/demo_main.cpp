@@ -22,6 +22,68 @@
 
 namespace defom::run {
 
+namespace {
+
+namespace fs = std::filesystem;
+
+// What every row of the comparison is scored on and written to.
+struct DemoScene {
+  RealPair pair;
+  std::string real_name, out;
+  eval::Protocol protocol;
+  cv::Mat valid;                                   // the protocol's valid pixels of the real pair
+  float max_disp = 0;                              // one colour range for every disparity picture
+  std::shared_ptr<data::StereoDataset> synthetic;  // null with --no-synthetic
+  nlohmann::json doc;
+};
+
+// One checkpoint: the synthetic split (if any) and the real pair, its pictures and JSON.
+DemoRow score_checkpoint(const Config& cfg, const std::string& ckpt, const std::string& name,
+                         const std::string& left_file, DemoScene& scene) {
+  infer::PredictorOptions popts;
+  popts.ckpt = ckpt;
+  const infer::Predictor predictor(cfg, popts);
+  DemoRow row;
+  row.name = name;
+  if (scene.synthetic) {
+    eval::EvaluateOptions eo;
+    eo.log = &std::cout;
+    eo.per_image_lines = false;
+    std::cout << name << ": ";
+    row.synthetic =
+        eval::evaluate_dataset(predictor, *scene.synthetic, eval::protocol_by_name("things"), eo)
+            .accumulator.summary();
+    scene.doc[name]["synthetic"] = row.synthetic->to_json();
+  }
+  const auto& pair = scene.pair;
+  const auto pred = predictor.predict(pair.left, pair.right, left_file);
+  row.real = eval::evaluate_image(pred, pair.gt, {}, scene.protocol, {}, scene.real_name);
+  scene.doc[name][scene.real_name] = eval::to_json(row.real);
+  const std::string stem = scene.out + "/" + scene.real_name + "_" + name;
+  viz::write_disparity_png_color(stem + "_disp.png", pred, scene.max_disp);
+  viz::write_error_png(stem + "_error.png", pred, pair.gt, scene.valid, {},
+                       viz::ErrorMapOptions{2.0, 0.0, false});
+  return row;
+}
+
+// OpenCV's StereoSGBM on the real pair, and the ground truth's and left image's pictures.
+DemoRow score_sgbm(DemoScene& scene) {
+  const auto& pair = scene.pair;
+  const auto sgbm = sgbm_disparity(pair, static_cast<int>(scene.max_disp * 1.25) + 16);
+  DemoRow row;
+  row.name = "OpenCV StereoSGBM";
+  // SGBM leaves holes; they are scored as its 0 output (no invalid-pixel discount).
+  row.real = eval::evaluate_image(sgbm, pair.gt, {}, scene.protocol, {}, scene.real_name);
+  scene.doc["sgbm"][scene.real_name] = eval::to_json(row.real);
+  const std::string stem = scene.out + "/" + scene.real_name;
+  viz::write_disparity_png_color(stem + "_sgbm_disp.png", sgbm, scene.max_disp);
+  viz::write_disparity_png_color(stem + "_gt_disp.png", pair.gt, scene.max_disp, pair.gt > 0);
+  io::write_image_rgb(stem + "_left.png", pair.left);
+  return row;
+}
+
+}  // namespace
+
 int demo_main(int argc, char** argv) {
   App a("defom_demo",
         "defom_demo: compare checkpoints on the synthetic test split and a real stereo pair",
@@ -52,55 +114,23 @@ int demo_main(int argc, char** argv) {
     if (!resolved) return 0;
     const Config& cfg = *resolved;
     a.configure_runtime(cfg);
-    namespace fs = std::filesystem;
     fs::create_directories(out);
-    auto pair = defom::run::load_real_pair(left, right, gt, scale);
-    const std::string real_name = fs::path(left).stem().string();
-    auto protocol = defom::run::real_pair_protocol(real_name);
-    std::shared_ptr<defom::data::StereoDataset> synth;
-    if (!no_synthetic) synth = defom::data::make_eval_dataset("things", cfg.data);
-    std::vector<defom::run::DemoRow> rows;
-    nlohmann::json doc_json;
-    const float max_disp = viz::auto_max_disparity(pair.gt, pair.gt > 0);
-    cv::Mat valid = defom::eval::valid_mask(pair.gt, {}, protocol);
+    DemoScene scene;
+    scene.pair = load_real_pair(left, right, gt, scale);
+    scene.real_name = fs::path(left).stem().string();
+    scene.out = out;
+    scene.protocol = real_pair_protocol(scene.real_name);
+    if (!no_synthetic) scene.synthetic = data::make_eval_dataset("things", cfg.data);
+    scene.max_disp = viz::auto_max_disparity(scene.pair.gt, scene.pair.gt > 0);
+    scene.valid = eval::valid_mask(scene.pair.gt, {}, scene.protocol);
+    std::vector<DemoRow> rows;
     for (size_t i = 0; i < ckpts.size(); ++i) {
       const std::string name = i < names.size() ? names[i] : fs::path(ckpts[i]).stem().string();
-      defom::infer::PredictorOptions popts;
-      popts.ckpt = ckpts[i];
-      defom::infer::Predictor predictor(cfg, popts);
-      defom::run::DemoRow row;
-      row.name = name;
-      if (synth) {
-        defom::eval::EvaluateOptions eo;
-        eo.log = &std::cout;
-        eo.per_image_lines = false;
-        std::cout << name << ": ";
-        row.synthetic = defom::eval::evaluate_dataset(predictor, *synth,
-                                                      defom::eval::protocol_by_name("things"), eo)
-                            .accumulator.summary();
-        doc_json[name]["synthetic"] = row.synthetic->to_json();
-      }
-      auto pred = predictor.predict(pair.left, pair.right, left);
-      row.real = defom::eval::evaluate_image(pred, pair.gt, {}, protocol, {}, real_name);
-      doc_json[name][real_name] = defom::eval::to_json(row.real);
-      viz::write_disparity_png_color(out + "/" + real_name + "_" + name + "_disp.png", pred,
-                                     max_disp);
-      viz::ErrorMapOptions eopts{2.0, 0.0, false};
-      viz::write_error_png(out + "/" + real_name + "_" + name + "_error.png", pred, pair.gt, valid,
-                           {}, eopts);
-      rows.push_back(std::move(row));
+      rows.push_back(score_checkpoint(cfg, ckpts[i], name, left, scene));
     }
-    auto sgbm = defom::run::sgbm_disparity(pair, static_cast<int>(max_disp * 1.25) + 16);
-    defom::run::DemoRow srow;
-    srow.name = "OpenCV StereoSGBM";
-    // SGBM leaves holes; they are scored as its 0 output (no invalid-pixel discount).
-    srow.real = defom::eval::evaluate_image(sgbm, pair.gt, {}, protocol, {}, real_name);
-    doc_json["sgbm"][real_name] = defom::eval::to_json(srow.real);
-    rows.push_back(std::move(srow));
-    viz::write_disparity_png_color(out + "/" + real_name + "_sgbm_disp.png", sgbm, max_disp);
-    viz::write_disparity_png_color(out + "/" + real_name + "_gt_disp.png", pair.gt, max_disp,
-                                   pair.gt > 0);
-    defom::io::write_image_rgb(out + "/" + real_name + "_left.png", pair.left);
+    rows.push_back(score_sgbm(scene));
+    const std::string real_name = scene.real_name;
+    auto& doc_json = scene.doc;
     const auto table =
         defom::run::demo_table(rows, real_name + " (x" + std::to_string(scale).substr(0, 4) + ")");
     doc_json["table"] = table;
