@@ -189,12 +189,17 @@ struct CameraConfig {
 // A distributed run: several defom_train processes (train/distributed.h). defom_train fills
 // these from torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK, LOCAL_WORLD_SIZE,
 // MASTER_ADDR, MASTER_PORT), then from its flags (--rank, --world-size, --local-rank,
-// --master-addr, --master-port); train::dist_options resolves the -1 defaults.
+// --master-addr, --master-port).
 struct DistConfig {
   int world_size = 1;
   int rank = 0;
   int local_rank = -1;        // rank on this machine; -1 = rank (every rank on this machine)
   int local_world_size = -1;  // processes on this machine (they split its cores); -1 = world_size
+  // The two with their -1 defaults resolved.
+  int resolved_local_rank() const { return local_rank < 0 ? rank : local_rank; }
+  int resolved_local_world_size() const {
+    return local_world_size < 0 ? world_size : local_world_size;
+  }
   std::string master_addr = "127.0.0.1";  // rank 0's machine (hosts the rendezvous)
   int master_port = 29500;
   // Seconds a rank waits for the others to connect or to join a collective before the run stops

@@ -46,20 +46,6 @@ void add_config_options(CLI::App& app, ConfigOptions& opts) {
       ->group(group);
 }
 
-void add_iteration_options(CLI::App& app, ConfigOptions& opts) {
-  auto as_override = [&opts](const std::string& key) {
-    return [&opts, key](const std::string& v) { opts.flag_overrides.push_back(key + "=" + v); };
-  };
-  app.add_option_function<std::string>("--iters", as_override("eval.valid_iters"),
-                                       "update iterations in test mode (default: the config's "
-                                       "eval.valid_iters)")
-      ->type_name("N");
-  app.add_option_function<std::string>("--scale-iters", as_override("eval.scale_iters"),
-                                       "of which the first N are scale updates (default: the "
-                                       "config's eval.scale_iters)")
-      ->type_name("N");
-}
-
 namespace {
 
 // A YAML double-quoted scalar holding `v` exactly.
@@ -121,6 +107,14 @@ CLI::Option* add_key_list_option(CLI::App& app, ConfigOptions& opts, const std::
           help + " (" + key + ")")
       ->delimiter(',')
       ->type_name("NAME");
+}
+
+void add_iteration_options(CLI::App& app, ConfigOptions& opts) {
+  add_key_option(app, opts, "--iters", "eval.valid_iters", "update iterations in test mode")
+      ->type_name("N");
+  add_key_option(app, opts, "--scale-iters", "eval.scale_iters",
+                 "of which the first N are scale updates")
+      ->type_name("N");
 }
 
 void add_evaluation_options(CLI::App& app, ConfigOptions& opts) {
@@ -225,14 +219,18 @@ void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& g
       ->group(group);
 }
 
-Config resolve_config(const ConfigOptions& opts) {
+std::vector<std::string> layered_overrides(const ConfigOptions& opts) {
   std::vector<std::string> overrides = opts.overrides;
   if (opts.torchrun_environment) {
     const auto env = torchrun_environment_overrides();
     overrides.insert(overrides.end(), env.begin(), env.end());
   }
   overrides.insert(overrides.end(), opts.flag_overrides.begin(), opts.flag_overrides.end());
-  return load_config(opts.config_files, overrides);
+  return overrides;
+}
+
+Config resolve_config(const ConfigOptions& opts) {
+  return load_config(opts.config_files, layered_overrides(opts));
 }
 
 bool maybe_print_variant_configs(

@@ -74,8 +74,12 @@ void refuse_renamed_option(CLI::App& app, const std::string& old_flag, const std
 // --min-depth, --max-depth and --min-confidence set camera.<key>; in `group` of the help.
 void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& group);
 
-// load_config(opts.config_files, overrides): defaults -> files -> --set -> environment -> flags
-// -> validate. Throws ConfigError.
+// The overrides in the order they apply: --set, then the environment (torchrun_environment),
+// then the binary's own flags. What resolve_config applies, and a sweep applies to each variant.
+std::vector<std::string> layered_overrides(const ConfigOptions& opts);
+
+// load_config(opts.config_files, layered_overrides(opts)): defaults -> files -> --set ->
+// environment -> flags -> validate. Throws ConfigError.
 Config resolve_config(const ConfigOptions& opts);
 
 // If --print-keys or --print-config was given, writes config_keys_markdown() (--print-keys), then

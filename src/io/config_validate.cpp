@@ -294,15 +294,14 @@ std::vector<Problem> check(const Config& cfg) {
   const DistConfig& ds = cfg.dist;
   c.at_least("dist.world_size", ds.world_size, 1);
   c.range("dist.rank", ds.rank, 0, std::max(0, ds.world_size - 1), " (0 to dist.world_size - 1)");
-  const int local_world = ds.local_world_size < 0 ? ds.world_size : ds.local_world_size;
-  const int local_rank = ds.local_rank < 0 ? ds.rank : ds.local_rank;
+  const int local_world = ds.resolved_local_world_size();
   if (ds.local_world_size == 0 || ds.local_world_size < -1)
     c.add("dist.local_world_size", "must be >= 1, or -1 (= dist.world_size)");
   else if (ds.local_world_size > ds.world_size)
     c.add("dist.local_world_size", "must not exceed dist.world_size");
   if (ds.local_rank < -1)
     c.add("dist.local_rank", "must be >= 0, or -1 (= dist.rank)");
-  else if (local_rank >= local_world)
+  else if (ds.resolved_local_rank() >= local_world)
     c.add("dist.local_rank",
           "must be below the processes on this machine (dist.local_world_size "
           "= " +
@@ -354,23 +353,25 @@ std::string value_of_key(const Config& cfg, const std::string& key) {
 
 using namespace config_detail;
 
+namespace {
+
+// The registry's names of the rows that have `role` (trains, evaluates), in its order.
+std::vector<std::string> registry_names(bool DatasetInfo::*role) {
+  std::vector<std::string> names;
+  for (const DatasetInfo& d : dataset_registry())
+    if (d.*role) names.push_back(d.name);
+  return names;
+}
+
+}  // namespace
+
 const std::vector<std::string>& known_train_datasets() {
-  static const std::vector<std::string> names = [] {
-    std::vector<std::string> n;
-    for (const DatasetInfo& d : dataset_registry())
-      if (d.trains) n.push_back(d.name);
-    return n;
-  }();
+  static const std::vector<std::string> names = registry_names(&DatasetInfo::trains);
   return names;
 }
 
 const std::vector<std::string>& known_eval_datasets() {
-  static const std::vector<std::string> names = [] {
-    std::vector<std::string> n;
-    for (const DatasetInfo& d : dataset_registry())
-      if (d.evaluates) n.push_back(d.name);
-    return n;
-  }();
+  static const std::vector<std::string> names = registry_names(&DatasetInfo::evaluates);
   return names;
 }
 

@@ -112,8 +112,7 @@ int run_eval_sweep(const App& a, const EvalFlags& f) {
   }
   eval::SweepOptions w;
   w.config_dir = f.sweep_dir;
-  w.overrides = config.overrides;
-  w.overrides.insert(w.overrides.end(), config.flag_overrides.begin(), config.flag_overrides.end());
+  w.overrides = layered_overrides(config);
   const auto variant_configs = [&] {
     std::vector<std::pair<std::string, Config>> out;
     for (const auto& file : eval::list_variant_configs(f.sweep_dir))

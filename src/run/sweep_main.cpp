@@ -56,9 +56,7 @@ int sweep_main(int argc, char** argv) {
   a.add_threads_option();
   return a.run(argc, argv, [&]() -> int {
     opts.base_configs = config_opts.config_files;
-    opts.overrides = config_opts.overrides;
-    opts.overrides.insert(opts.overrides.end(), config_opts.flag_overrides.begin(),
-                          config_opts.flag_overrides.end());
+    opts.overrides = layered_overrides(config_opts);
     for (const auto& g : grid) opts.grid.push_back(defom::train::parse_grid_axis(g));
     const auto variant_configs = [&] {
       std::vector<std::pair<std::string, defom::Config>> out;

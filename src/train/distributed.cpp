@@ -118,8 +118,8 @@ DistOptions dist_options(const DistConfig& dist) {
   DistOptions o;
   o.world_size = dist.world_size;
   o.rank = dist.rank;
-  o.local_rank = dist.local_rank < 0 ? dist.rank : dist.local_rank;
-  o.local_world_size = dist.local_world_size < 0 ? dist.world_size : dist.local_world_size;
+  o.local_rank = dist.resolved_local_rank();
+  o.local_world_size = dist.resolved_local_world_size();
   o.master_addr = dist.master_addr;
   o.master_port = dist.master_port;
   o.timeout_s = dist.timeout_s;

@@ -45,8 +45,8 @@ struct DistOptions {
 };
 
 // The options of a validated config's dist section (torchrun's environment and defom_train's
-// flags fill it: io/config_cli.h add_distributed_options), its -1 defaults resolved: local_rank
-// = rank and local_world_size = world_size (every rank on this machine).
+// flags fill it: io/config_cli.h add_distributed_options), its -1 defaults resolved
+// (DistConfig::resolved_local_rank, resolved_local_world_size).
 DistOptions dist_options(const DistConfig& dist);
 
 class Distributed {

@@ -27,7 +27,7 @@ struct Trainer::Impl {
 };
 
 Trainer::Trainer(const Config& cfg, TrainerOptions opts)
-    : cfg_(cfg), opts_(std::move(opts)), impl_(std::make_unique<Impl>()) {
+    : cfg_(cfg), paths_(cfg_.train), opts_(std::move(opts)), impl_(std::make_unique<Impl>()) {
   validate(cfg_);
   if (!opts_.log) opts_.log = &std::cerr;
   if (!is_main()) opts_.log = &impl_->quiet;  // rank 0 alone logs (the reference's rank-0 logger)
@@ -41,9 +41,8 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
   // Every rank seeds alike (the reference's seed_everything); rank 0's weights are broadcast.
   torch::manual_seed(static_cast<uint64_t>(cfg_.train.seed));
   model_ = models::DEFOMStereo(cfg_.model);
-  const RunPaths paths(cfg_.train);
-  for (const auto& p : util::remove_stale_temporaries(paths.dir)) log << "removed " << p << "\n";
-  check_resume_point(paths, cfg_.train.name, opts_.resume);
+  for (const auto& p : util::remove_stale_temporaries(paths_.dir)) log << "removed " << p << "\n";
+  check_resume_point(paths_, cfg_.train.name, opts_.resume);
   // Rank 0 alone reads pretrained weights: the broadcast gives them to the others, so they need
   // not exist on every machine.
   if (!opts_.resume && is_main()) load_starting_weights(model_, cfg_, log);
@@ -54,17 +53,17 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
   opt_ = make_adamw(model_, cfg_.train.lr, cfg_.train.wdecay);
   impl_->schedule = std::make_unique<OneCycleSchedule>(cfg_.train.lr, cfg_.train.num_steps + 100);
   if (opts_.resume) {
-    load_state(paths.latest);
-    log << "resumed " << paths.latest << " at step " << step_ << "\n";
+    load_state(paths_.latest);
+    log << "resumed " << paths_.latest << " at step " << step_ << "\n";
   }
   if (world > 1) {
     synchronise_ranks(*opts_.dist, model_, {step_, loader_epoch_, loader_batch_},
-                      opts_.validation.get(), paths.latest);
+                      opts_.validation.get(), paths_.latest);
     log << "distributed: " << world << " ranks (Gloo on " << opts_.dist->endpoint() << "), "
         << cfg_.train.batch_size / world << " of the batch of " << cfg_.train.batch_size
         << " on each\n";
   }
-  if (is_main()) write_run_start(paths, cfg_, model_, opts_.resume);
+  if (is_main()) write_run_start(paths_, cfg_, model_, opts_.resume);
   log << "model: " << cfg_.model.dinov2_encoder
       << (cfg_.model.uses_dav2() ? "" : " (no DAv2: RAFT-Stereo baseline)") << ", " << std::fixed
       << std::setprecision(2) << model_->count_parameters(true) / 1e6 << "M trainable parameters ("
@@ -79,10 +78,6 @@ Trainer::~Trainer() = default;
 
 int Trainer::world_size() const { return opts_.dist ? opts_.dist->world_size() : 1; }
 bool Trainer::is_main() const { return !opts_.dist || opts_.dist->is_main(); }
-
-std::string Trainer::run_dir() const { return RunPaths(cfg_.train).dir; }
-std::string Trainer::latest_path() const { return RunPaths(cfg_.train).latest; }
-std::string Trainer::final_path() const { return RunPaths(cfg_.train).final_weights; }
 
 void Trainer::save_state(const std::string& path) const {
   save_train_state(path, model_, *opt_, {step_, loader_epoch_, loader_batch_}, cfg_);

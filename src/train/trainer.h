@@ -24,6 +24,7 @@
 #include "eval/metrics.h"
 #include "io/config.h"
 #include "models/defom_stereo.h"
+#include "train/run_start.h"
 #include "train/step.h"
 
 namespace defom::data {
@@ -71,9 +72,9 @@ class Trainer {
 
   models::DEFOMStereo& model() { return model_; }
   int64_t step() const { return step_; }
-  std::string run_dir() const;
-  std::string latest_path() const;
-  std::string final_path() const;
+  const std::string& run_dir() const { return paths_.dir; }
+  const std::string& latest_path() const { return paths_.latest; }
+  const std::string& final_path() const { return paths_.final_weights; }
 
   // Full training state (what latest.pth holds) to `path` / from `path`.
   void save_state(const std::string& path) const;
@@ -89,6 +90,7 @@ class Trainer {
   int world_size() const;
   bool is_main() const;  // rank 0 (or single process): logs and writes files
   Config cfg_;
+  RunPaths paths_;  // of cfg_.train
   TrainerOptions opts_;
   models::DEFOMStereo model_{nullptr};
   std::unique_ptr<torch::optim::AdamW> opt_;
