@@ -38,6 +38,7 @@ set(DEFOM_WARNINGS -Wall -Wextra)
 #                   the pictures of disparities and errors (viz/)
 #   defomlib_io     checkpoints and tensor files (LibTorch)
 #   defomlib_models / defomlib_data / defomlib_infer / defomlib_eval / defomlib_train
+#   defomlib_synth  torch-free: the synthetic Scene Flow set and camera rig (defom_synth, tests)
 #   defomlib_run    each binary's flags and workflow (src/run/; apps/*.cpp call it), with the
 #                   quickstart demo's and the benchmarks' work
 function(defom_library name)
@@ -85,10 +86,14 @@ target_link_libraries(defomlib_train PUBLIC defomlib_eval)
 # declares it only under USE_C10D_GLOO and includes <gloo/...> (Debian's libgloo-dev).
 target_compile_definitions(defomlib_train PRIVATE USE_C10D_GLOO USE_DISTRIBUTED)
 
-# src/run/: each binary's flags and workflow (run::App, io/config_cli) over the libraries above.
+# The synthetic set is written with the file formats and the camera geometry alone (no LibTorch).
+defom_library(defomlib_synth synth/*.cpp)
+target_link_libraries(defomlib_synth PUBLIC defomlib_base)
+
+# src/run/: each binary's workflow (inference, evaluation, the two sweeps, benchmarks, demo) and
+# flags (run::App, io/config_cli) over the libraries above.
 defom_library(defomlib_run run/*.cpp)
-# run/bench_train.cpp times train_step.
-target_link_libraries(defomlib_run PUBLIC defomlib_train)
+target_link_libraries(defomlib_run PUBLIC defomlib_train defomlib_synth)
 
 add_library(defom INTERFACE)
 target_link_libraries(defom INTERFACE defomlib_run)

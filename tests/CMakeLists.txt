@@ -36,7 +36,16 @@ defom_test(test_data defomlib_data data/*.cpp)
 defom_test(test_eval defomlib_eval eval/*.cpp)
 defom_test(test_train defomlib_train train/*.cpp)
 defom_test(test_infer defomlib_eval infer/*.cpp)
+defom_test(test_synth defomlib_synth synth/*.cpp)
 defom_test(test_run defomlib_run run/*.cpp)
+# The synthetic set is read back with the Scene Flow readers; the training tests train on it, and
+# train/test_finetune_custom.cpp scores the fine-tuned weights with defom_eval's run_evaluation.
+if(TARGET test_synth)
+  target_link_libraries(test_synth PRIVATE defomlib_data)
+endif()
+if(TARGET test_train)
+  target_link_libraries(test_train PRIVATE defomlib_synth defomlib_run)
+endif()
 
 # train/test_kill_during_checkpoint.cpp and train/test_sweep_cli.cpp run the real defom_train and
 # defom_sweep binaries.

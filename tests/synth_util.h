@@ -1,17 +1,17 @@
-// A small synthetic stereo set for tests (data/synth.h): 64x128 pairs with procedural textures
+// A small synthetic stereo set for tests (synth/synth.h): 64x128 pairs with procedural textures
 // (fast, no dependency on opencv-doc), written under `out`.
 #pragma once
 
 #include <string>
 
-#include "data/synth.h"
+#include "synth/synth.h"
 
 namespace defom::testing {
 
-inline data::SynthOptions small_synth(const std::string& out, int train, int test,
+inline synth::SynthOptions small_synth(const std::string& out, int train, int test,
                                       float max_disp = 24,
                                       const std::string& layout = "sceneflow") {
-  data::SynthOptions o;
+  synth::SynthOptions o;
   o.out = out;
   o.train = train;
   o.test = test;

@@ -1,7 +1,5 @@
 // The photometric steps of the reference augmentation: PIL-exact colour jitter (brightness,
 // contrast, saturation, hue, gamma) and the eraser (see augment.h).
-#include "data/augment.h"
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -9,6 +7,7 @@
 #include <stdexcept>
 #include <utility>
 
+#include "data/augment.h"
 #include "io/config.h"
 
 namespace defom::data {

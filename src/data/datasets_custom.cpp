@@ -29,7 +29,7 @@ DispEncoding encoding_of(const std::string& name, const std::string& format) {
 // `path` as given when absolute, else relative to the folder `base` ("" = working directory).
 std::string resolve(const std::string& base, const std::string& path) {
   if (path.empty() || path[0] == '/' || base.empty()) return path;
-  return detail::join(base, path);
+  return detail::join_path(base, path);
 }
 
 // Python-glob of a pattern relative to the working directory, or absolute.

@@ -19,7 +19,7 @@ std::unique_ptr<StereoDataset> make_sintel_stereo(const std::string& root,
   const std::string name = "sintel_stereo";
   Lister l(name, root);
   l.require_root();
-  const std::string base = join(l.root(), "training");
+  const std::string base = join_path(l.root(), "training");
   std::vector<std::string> left_dirs;
   if (pass.empty()) {
     left_dirs = glob(base, "*_left", Want::Dirs);
@@ -27,7 +27,7 @@ std::unique_ptr<StereoDataset> make_sintel_stereo(const std::string& root,
     if (pass != "clean" && pass != "final") {
       fail(name, "unknown render pass '" + pass + "' (expected clean or final)");
     }
-    const std::string d = join(base, pass + "_left");
+    const std::string d = join_path(base, pass + "_left");
     if (!is_dir(d)) fail(name, "folder not found: " + d);
     left_dirs = {d};
   }
@@ -37,9 +37,9 @@ std::unique_ptr<StereoDataset> make_sintel_stereo(const std::string& root,
       const std::string rel = relative_to(ldir, left);  // <scene>/frame_<n>.png
       SampleFiles s;
       s.left = left;
-      s.right = join(rdir, rel);
-      s.disp = join(join(base, "disparities"), rel);
-      s.mask = join(join(base, "occlusions"), rel);
+      s.right = join_path(rdir, rel);
+      s.disp = join_path(join_path(base, "disparities"), rel);
+      s.mask = join_path(join_path(base, "occlusions"), rel);
       l.require("right image", left, s.right);
       l.require("ground truth", left, s.disp);
       l.require("occlusion mask", left, s.mask);
@@ -61,7 +61,7 @@ std::unique_ptr<StereoDataset> make_falling_things(const std::string& root) {
     s.left = left;
     s.right = replace_suffix(left, ".left.jpg", ".right.jpg");
     s.disp = replace_suffix(left, ".left.jpg", ".left.depth.png");
-    s.meta = join(parent_of(left), "_camera_settings.json");
+    s.meta = join_path(parent_of(left), "_camera_settings.json");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
     l.require("camera settings", left, s.meta);
@@ -83,11 +83,11 @@ std::unique_ptr<StereoDataset> make_tartan_air(const std::string& root) {
     const std::string frame = replace_suffix(file_name_of(left), "_left.png", "");
     SampleFiles s;
     s.left = left;
-    s.right = join(join(seq, "image_right"), frame + "_right.png");
-    s.disp = join(join(seq, "depth_left"), frame + "_left_depth.npy");
+    s.right = join_path(join_path(seq, "image_right"), frame + "_right.png");
+    s.disp = join_path(join_path(seq, "depth_left"), frame + "_left_depth.npy");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
-    const std::string dr = join(join(seq, "depth_right"), frame + "_right_depth.npy");
+    const std::string dr = join_path(join_path(seq, "depth_right"), frame + "_right_depth.npy");
     if (io::file_exists(dr)) s.disp_right = dr;
     s.encoding = DispEncoding::TartanAirNpy;
     l.add(std::move(s));
@@ -103,11 +103,12 @@ std::unique_ptr<StereoDataset> make_carla_highres(const std::string& root) {
     const std::string dir = parent_of(left);
     SampleFiles s;
     s.left = left;
-    s.right = join(dir, "im1.png");
-    s.disp = join(dir, "disp0GT.pfm");
+    s.right = join_path(dir, "im1.png");
+    s.disp = join_path(dir, "disp0GT.pfm");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
-    if (io::file_exists(join(dir, "disp1GT.pfm"))) s.disp_right = join(dir, "disp1GT.pfm");
+    if (io::file_exists(join_path(dir, "disp1GT.pfm")))
+      s.disp_right = join_path(dir, "disp1GT.pfm");
     s.encoding = DispEncoding::Pfm;
     l.add(std::move(s));
   }
@@ -126,8 +127,8 @@ std::unique_ptr<StereoDataset> make_irs(const std::string& root) {
     const std::string n = replace_suffix(file_name_of(left).substr(2), ".png", "");
     SampleFiles s;
     s.left = left;
-    s.right = join(dir, "r_" + n + ".png");
-    s.disp = join(dir, "d_" + n + ".pfm");
+    s.right = join_path(dir, "r_" + n + ".png");
+    s.disp = join_path(dir, "d_" + n + ".pfm");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
     s.encoding = DispEncoding::Pfm;
@@ -164,11 +165,12 @@ std::unique_ptr<StereoDataset> make_instereo2k(const std::string& root, Split sp
     const std::string dir = parent_of(left);
     SampleFiles s;
     s.left = left;
-    s.right = join(dir, "right.png");
-    s.disp = join(dir, "left_disp.png");
+    s.right = join_path(dir, "right.png");
+    s.disp = join_path(dir, "left_disp.png");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
-    if (io::file_exists(join(dir, "right_disp.png"))) s.disp_right = join(dir, "right_disp.png");
+    if (io::file_exists(join_path(dir, "right_disp.png")))
+      s.disp_right = join_path(dir, "right_disp.png");
     s.encoding = DispEncoding::Png16InStereo;
     l.add(std::move(s));
   }
@@ -183,13 +185,13 @@ std::unique_ptr<StereoDataset> make_booster(const std::string& root, Split split
   for (const std::string& scene : glob(l.root(), set + "/balanced/*", Want::Dirs)) {
     const std::vector<std::string> lefts = glob(scene, "camera_00/im*.png");
     const std::vector<std::string> rights = glob(scene, "camera_02/im*.png");
-    if (lefts.empty()) fail(name, "no left images in " + join(scene, "camera_00/im*.png"));
+    if (lefts.empty()) fail(name, "no left images in " + join_path(scene, "camera_00/im*.png"));
     if (rights.empty()) {
       fail(name, "no right image for " + lefts[0] + " (expected " +
-                     join(scene, "camera_02/im*.png") + ")");
+                     join_path(scene, "camera_02/im*.png") + ")");
     }
-    const std::string disp = join(scene, "disp_00.npy");
-    const std::string disp_right = join(scene, "disp_02.npy");
+    const std::string disp = join_path(scene, "disp_00.npy");
+    const std::string disp_right = join_path(scene, "disp_02.npy");
     if (split == Split::Train) {
       l.require("ground truth", lefts[0], disp);
       for (const std::string& left : lefts) {
@@ -234,22 +236,23 @@ std::unique_ptr<StereoDataset> make_3dkenburns(const std::string& root) {
     const std::string frame = stem.substr(0, dash);
     SampleFiles s;
     s.left = left;
-    s.right = join(dir, stem + "r-image.png");
+    s.right = join_path(dir, stem + "r-image.png");
     l.require("right image", left, s.right);
     const std::string depth_dir = dir + "-depth";
     for (const std::string& d : {dir, depth_dir}) {
-      if (io::file_exists(join(d, stem + "l-depth.exr"))) {
-        s.disp = join(d, stem + "l-depth.exr");
-        if (io::file_exists(join(d, stem + "r-depth.exr")))
-          s.disp_right = join(d, stem + "r-depth.exr");
+      if (io::file_exists(join_path(d, stem + "l-depth.exr"))) {
+        s.disp = join_path(d, stem + "l-depth.exr");
+        if (io::file_exists(join_path(d, stem + "r-depth.exr")))
+          s.disp_right = join_path(d, stem + "r-depth.exr");
         break;
       }
     }
     if (s.disp.empty()) {
-      fail(name, "no ground truth for " + left + " (expected " + join(dir, stem + "l-depth.exr") +
-                     " or " + join(depth_dir, stem + "l-depth.exr") + ")");
+      fail(name, "no ground truth for " + left + " (expected " +
+                     join_path(dir, stem + "l-depth.exr") + " or " +
+                     join_path(depth_dir, stem + "l-depth.exr") + ")");
     }
-    s.meta = join(dir, frame + "-meta.json");
+    s.meta = join_path(dir, frame + "-meta.json");
     l.require("metadata", left, s.meta);
     s.encoding = DispEncoding::KenBurnsExr;
     l.add(std::move(s));
@@ -267,11 +270,11 @@ std::unique_ptr<StereoDataset> make_vkitti2(const std::string& root) {
     const std::string n = replace_suffix(file_name_of(left).substr(4), ".jpg", "");
     SampleFiles s;
     s.left = left;
-    s.right = join(frames, "rgb/Camera_1/rgb_" + n + ".jpg");
-    s.disp = join(frames, "depth/Camera_0/depth_" + n + ".png");
+    s.right = join_path(frames, "rgb/Camera_1/rgb_" + n + ".jpg");
+    s.disp = join_path(frames, "depth/Camera_0/depth_" + n + ".png");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
-    const std::string dr = join(frames, "depth/Camera_1/depth_" + n + ".png");
+    const std::string dr = join_path(frames, "depth/Camera_1/depth_" + n + ".png");
     if (io::file_exists(dr)) s.disp_right = dr;
     s.encoding = DispEncoding::VKitti2Depth;
     l.add(std::move(s));

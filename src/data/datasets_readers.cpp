@@ -22,7 +22,7 @@ using detail::fail;
 using detail::file_name_of;
 using detail::glob;
 using detail::is_dir;
-using detail::join;
+using detail::join_path;
 using detail::Lister;
 using detail::make_list;
 using detail::parent_of;
@@ -42,11 +42,11 @@ std::string pass_dir(const std::string& dataset, const std::string& pass) {
 void add_sceneflow_part(Lister& l, const std::string& sub, const std::string& pdir,
                         const std::string& pattern,
                         const std::vector<std::size_t>* keep_indices = nullptr) {
-  const std::string base = join(join(l.root(), sub), pdir);
+  const std::string base = join_path(join_path(l.root(), sub), pdir);
   if (!is_dir(base)) fail(l.dataset(), "folder not found: " + base);
   const std::vector<std::string> lefts = glob(base, pattern);
-  if (lefts.empty()) fail(l.dataset(), "no images match " + join(base, pattern));
-  const std::string disp_base = join(join(l.root(), sub), "disparity");
+  if (lefts.empty()) fail(l.dataset(), "no images match " + join_path(base, pattern));
+  const std::string disp_base = join_path(join_path(l.root(), sub), "disparity");
   std::vector<std::size_t> all;
   if (keep_indices == nullptr) {
     all.resize(lefts.size());
@@ -62,9 +62,10 @@ void add_sceneflow_part(Lister& l, const std::string& sub, const std::string& pd
     const std::string stem = replace_suffix(frame, ".png", "");
     SampleFiles s;
     s.left = left;
-    s.right = join(join(join(base, rest), "right"), frame);
-    s.disp = join(join(join(disp_base, rest), "left"), stem + ".pfm");
-    const std::string disp_right = join(join(join(disp_base, rest), "right"), stem + ".pfm");
+    s.right = join_path(join_path(join_path(base, rest), "right"), frame);
+    s.disp = join_path(join_path(join_path(disp_base, rest), "left"), stem + ".pfm");
+    const std::string disp_right =
+        join_path(join_path(join_path(disp_base, rest), "right"), stem + ".pfm");
     l.require("right image", left, s.right);
     l.require("ground truth", left, s.disp);
     if (io::file_exists(disp_right)) s.disp_right = disp_right;
@@ -132,7 +133,7 @@ std::unique_ptr<StereoDataset> make_things_test(const std::string& root, const s
   Lister l(name, root);
   l.require_root();
   const std::string pdir = pass_dir(name, pass);
-  const std::string base = join(join(l.root(), "FlyingThings3D"), pdir);
+  const std::string base = join_path(join_path(l.root(), "FlyingThings3D"), pdir);
   const std::string pattern = "TEST/*/*/left/*.png";
   if (subset) {
     if (!is_dir(base)) fail(name, "folder not found: " + base);
@@ -161,19 +162,19 @@ std::unique_ptr<StereoDataset> make_kitti(const std::string& root, int year, Spl
   const std::string set = split == Split::Train ? "training" : "testing";
   Lister l(name, root);
   l.require_root();
-  const std::string base = join(l.root(), set);
+  const std::string base = join_path(l.root(), set);
   for (const std::string& left : glob(base, l_dir + "/*_10.png")) {
     const std::string frame = file_name_of(left);
     SampleFiles s;
     s.left = left;
-    s.right = join(join(base, r_dir), frame);
+    s.right = join_path(join_path(base, r_dir), frame);
     l.require("right image", left, s.right);
     const std::string calib =
-        join(join(base, calib_dir),
-             frame.substr(0, frame.size() - std::string("_10.png").size()) + ".txt");
+        join_path(join_path(base, calib_dir),
+                  frame.substr(0, frame.size() - std::string("_10.png").size()) + ".txt");
     if (io::file_exists(calib)) s.calib = calib;
     if (split == Split::Train) {
-      s.disp = join(join(base, gt_dir), frame);
+      s.disp = join_path(join_path(base, gt_dir), frame);
       l.require("ground truth", left, s.disp);
       s.encoding = DispEncoding::Png16Kitti;
     }
@@ -195,12 +196,12 @@ std::unique_ptr<StereoDataset> make_middlebury_eval3(
   Lister l(name, root);
   l.require_root();
   const std::string set = (split == Split::Train ? "training" : "test") + res;
-  const std::string base = join(join(l.root(), "MiddEval3"), set);
+  const std::string base = join_path(join_path(l.root(), "MiddEval3"), set);
   if (!is_dir(base)) fail(name, "folder not found: " + base);
   std::vector<std::string> lefts = glob(base, "*/im0.png");
 
   if (split == Split::Train && official_only) {
-    const std::string list = join(join(l.root(), "MiddEval3"), "official_train.txt");
+    const std::string list = join_path(join_path(l.root(), "MiddEval3"), "official_train.txt");
     if (io::file_exists(list)) {
       const std::vector<std::string> names = read_lines(list);
       const std::set<std::string> wanted(names.begin(), names.end());
@@ -216,7 +217,7 @@ std::unique_ptr<StereoDataset> make_middlebury_eval3(
       for (const std::string& scene : names) {
         if (found.count(scene) == 0) {
           fail(name, "scene '" + scene + "' of " + list + " not found (expected " +
-                         join(join(base, scene), "im0.png") + ")");
+                         join_path(join_path(base, scene), "im0.png") + ")");
         }
       }
       lefts = std::move(kept);
@@ -232,12 +233,12 @@ std::unique_ptr<StereoDataset> make_middlebury_eval3(
     const std::string dir = parent_of(left);
     SampleFiles s;
     s.left = left;
-    s.right = join(dir, "im1.png");
+    s.right = join_path(dir, "im1.png");
     l.require("right image", left, s.right);
-    if (io::file_exists(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
+    if (io::file_exists(join_path(dir, "calib.txt"))) s.calib = join_path(dir, "calib.txt");
     if (split == Split::Train) {
-      s.disp = join(dir, "disp0GT.pfm");
-      s.mask = join(dir, "mask0nocc.png");
+      s.disp = join_path(dir, "disp0GT.pfm");
+      s.mask = join_path(dir, "mask0nocc.png");
       l.require("ground truth", left, s.disp);
       l.require("mask0nocc.png", left, s.mask);
       s.encoding = DispEncoding::Pfm;
@@ -257,24 +258,25 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
   Lister l(name, root);
   l.require_root();
   const std::string base =
-      join(l.root(), year == 2021 ? std::string("2021/data") : std::to_string(year));
+      join_path(l.root(), year == 2021 ? std::string("2021/data") : std::to_string(year));
   if (!is_dir(base)) fail(name, "folder not found: " + base);
 
   if (year == 2005 || year == 2006) {
     for (const std::string& scene : glob(base, "*", Want::Dirs)) {
-      const std::string disp = join(scene, "disp1.png");
-      const std::string disp_right = join(scene, "disp5.png");
+      const std::string disp = join_path(scene, "disp1.png");
+      const std::string disp_right = join_path(scene, "disp5.png");
       std::vector<std::string> lefts;
-      if (io::file_exists(join(scene, "view1.png"))) lefts.push_back(join(scene, "view1.png"));
+      if (io::file_exists(join_path(scene, "view1.png")))
+        lefts.push_back(join_path(scene, "view1.png"));
       for (const std::string& v : glob(scene, "Illum*/Exp*/view1.png")) lefts.push_back(v);
       if (lefts.empty()) {
-        fail(name, "no view1.png in " + scene + " (expected " + join(scene, "view1.png") + " or " +
-                       join(scene, "Illum*/Exp*/view1.png") + ")");
+        fail(name, "no view1.png in " + scene + " (expected " + join_path(scene, "view1.png") +
+                       " or " + join_path(scene, "Illum*/Exp*/view1.png") + ")");
       }
       for (const std::string& left : lefts) {
         SampleFiles s;
         s.left = left;
-        s.right = join(parent_of(left), "view5.png");
+        s.right = join_path(parent_of(left), "view5.png");
         l.require("right image", left, s.right);
         s.disp = disp;
         l.require("ground truth", left, s.disp);
@@ -289,23 +291,23 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
 
   for (const std::string& left : glob(base, "*/im0.png")) {
     const std::string dir = parent_of(left);
-    const std::string disp = join(dir, "disp0.pfm");
-    const std::string disp1 = join(dir, "disp1.pfm");
+    const std::string disp = join_path(dir, "disp0.pfm");
+    const std::string disp1 = join_path(dir, "disp1.pfm");
     l.require("ground truth", left, disp);
     std::vector<std::pair<std::string, std::string>> pairs;  // (left, right)
-    const std::string im1 = join(dir, "im1.png");
+    const std::string im1 = join_path(dir, "im1.png");
     l.require("right image", left, im1);
     pairs.emplace_back(left, im1);
     if (year == 2014) {
       for (const char* v : {"im1E.png", "im1L.png"}) {
-        if (io::file_exists(join(dir, v))) pairs.emplace_back(left, join(dir, v));
+        if (io::file_exists(join_path(dir, v))) pairs.emplace_back(left, join_path(dir, v));
       }
     } else {
       for (int k = 0; k < 4; ++k) {
-        const std::string amb = join(dir, "ambient/L0");
-        const std::string l0 = join(amb, "im0e" + std::to_string(k) + ".png");
+        const std::string amb = join_path(dir, "ambient/L0");
+        const std::string l0 = join_path(amb, "im0e" + std::to_string(k) + ".png");
         if (!io::file_exists(l0)) continue;
-        const std::string r0 = join(amb, "im1e" + std::to_string(k) + ".png");
+        const std::string r0 = join_path(amb, "im1e" + std::to_string(k) + ".png");
         l.require("right image", l0, r0);
         pairs.emplace_back(l0, r0);
       }
@@ -316,7 +318,7 @@ std::unique_ptr<StereoDataset> make_middlebury_collection(const std::string& roo
       s.right = pr.second;
       s.disp = disp;
       if (io::file_exists(disp1)) s.disp_right = disp1;
-      if (io::file_exists(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
+      if (io::file_exists(join_path(dir, "calib.txt"))) s.calib = join_path(dir, "calib.txt");
       s.encoding = DispEncoding::Pfm;
       l.add(std::move(s));
     }
@@ -333,19 +335,19 @@ std::unique_ptr<StereoDataset> make_eth3d(const std::string& root, Split split) 
   Lister l(name, root);
   l.require_root();
   const std::string set = split == Split::Train ? "two_view_training" : "two_view_testing";
-  const std::string gt_base = join(l.root(), "two_view_training_gt");
-  for (const std::string& left : glob(join(l.root(), set), "*/im0.png")) {
+  const std::string gt_base = join_path(l.root(), "two_view_training_gt");
+  for (const std::string& left : glob(join_path(l.root(), set), "*/im0.png")) {
     const std::string dir = parent_of(left);
     const std::string scene = file_name_of(dir);
     SampleFiles s;
     s.left = left;
-    s.right = join(dir, "im1.png");
+    s.right = join_path(dir, "im1.png");
     l.require("right image", left, s.right);
-    if (io::file_exists(join(dir, "calib.txt"))) s.calib = join(dir, "calib.txt");
+    if (io::file_exists(join_path(dir, "calib.txt"))) s.calib = join_path(dir, "calib.txt");
     if (split == Split::Train) {
-      s.disp = join(join(gt_base, scene), "disp0GT.pfm");
+      s.disp = join_path(join_path(gt_base, scene), "disp0GT.pfm");
       l.require("ground truth", left, s.disp);
-      const std::string mask = join(join(gt_base, scene), "mask0nocc.png");
+      const std::string mask = join_path(join_path(gt_base, scene), "mask0nocc.png");
       if (io::file_exists(mask)) s.mask = mask;
       s.encoding = DispEncoding::Pfm;
     }

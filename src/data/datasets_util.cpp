@@ -46,12 +46,6 @@ std::string clean_root(const std::string& root) {
   return r;
 }
 
-std::string join(const std::string& a, const std::string& b) {
-  if (a.empty()) return b;
-  if (a.back() == '/') return a + b;
-  return a + "/" + b;
-}
-
 std::string parent_of(const std::string& path) {
   const auto p = path.rfind('/');
   if (p == std::string::npos) return "";
@@ -98,7 +92,7 @@ std::vector<std::string> glob(const std::string& root, const std::string& patter
     std::vector<std::string> next;
     for (const std::string& dir : current) {
       if (!has_wildcard(parts[k])) {
-        const std::string p = join(dir, parts[k]);
+        const std::string p = join_path(dir, parts[k]);
         if (last ? (want == Want::Files ? io::file_exists(p) : is_dir(p)) : is_dir(p))
           next.push_back(p);
         continue;
@@ -114,7 +108,7 @@ std::vector<std::string> glob(const std::string& root, const std::string& patter
         std::error_code tec;
         const bool ok =
             last && want == Want::Files ? it->is_regular_file(tec) : it->is_directory(tec);
-        if (ok && !tec) next.push_back(join(dir, name));
+        if (ok && !tec) next.push_back(join_path(dir, name));
       }
     }
     current = std::move(next);

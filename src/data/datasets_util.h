@@ -7,6 +7,7 @@
 
 #include "data/dataset.h"
 #include "io/formats.h"
+#include "util/strings.h"
 
 namespace defom::data::detail {
 
@@ -29,8 +30,7 @@ inline std::string relative_to(const std::string& root, const std::string& path)
 
 // root without trailing slashes ("/" stays "/").
 std::string clean_root(const std::string& root);
-// a + "/" + b.
-std::string join(const std::string& a, const std::string& b);
+using util::join_path;
 // Directory part and last component of a '/'-separated path.
 std::string parent_of(const std::string& path);
 std::string file_name_of(const std::string& path);

@@ -255,7 +255,8 @@ std::string dav2_markdown_table(const std::vector<Dav2Summary>& summaries) {
 
 // ---- the model ---------------------------------------------------------------------------
 
-Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options& opts) {
+Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const infer::PredictorOptions& opts)
+    : min_size_(opts.min_size) {
   if (!cfg.depth_init) {
     throw std::invalid_argument(
         "--dav2-affine needs the DAv2 depth head: this model variant has none "
@@ -296,7 +297,7 @@ Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options
 
 torch::Tensor Dav2DepthPredictor::predict(const torch::Tensor& left,
                                           const torch::Tensor& right) const {
-  return infer::predict_padded(left, right, 32, [this](const auto& l, const auto& r) {
+  return infer::predict_padded(left, right, min_size_, [this](const auto& l, const auto& r) {
     return model_->relative_depth(l, r);
   });
 }

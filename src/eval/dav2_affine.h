@@ -33,6 +33,7 @@
 
 #include "data/dataset.h"
 #include "eval/metrics.h"
+#include "infer/predictor.h"
 #include "io/config.h"
 #include "models/defom_stereo.h"
 
@@ -104,22 +105,17 @@ std::string dav2_markdown_table(const std::vector<Dav2Summary>& summaries);
 
 // ---- the model ---------------------------------------------------------------------------
 
-struct Dav2Options {
-  std::string ckpt;                 // a full DEFOM-Stereo checkpoint (its DAv2 part is used)
-  bool fill_deterministic = false;  // ../shared/golden/FILL.md weights (tests)
-  bool strict = true;               // ckpt: every DAv2 key (DINOv2, depth_head) must be present
-};
-
 // DAv2 inverse depth of the left image. Builds only what the depth needs: the model of `cfg`
 // with CCE, CFE and SU switched off (DINOv2 + depth_head; the state-dict keys are those of the
-// full model, so the fill and checkpoints give identical DAv2 weights). Weights, in order:
-// fill_deterministic, else `ckpt` (keys outside the built model, e.g. depth_feat, are ignored;
+// full model, so the fill and checkpoints give identical DAv2 weights). Weights as the
+// Predictor's options give them, in order: fill_deterministic, else `ckpt`, a full DEFOM-Stereo
+// checkpoint whose DAv2 part is used (keys outside the built model, e.g. depth_feat, are ignored;
 // missing DAv2 keys are an error unless !strict), else cfg.dav2_checkpoint
 // (models::load_dav2_checkpoint). std::invalid_argument when cfg.depth_init is false (no
 // depth_head) or no weights are given.
 class Dav2DepthPredictor {
  public:
-  Dav2DepthPredictor(const ModelConfig& cfg, const Dav2Options& opts);
+  Dav2DepthPredictor(const ModelConfig& cfg, const infer::PredictorOptions& opts);
 
   // (B,3,H,W) RGB 0..255 pairs -> (B,1,H,W) inverse depth of the left images (see above).
   torch::Tensor predict(const torch::Tensor& left, const torch::Tensor& right) const;
@@ -132,6 +128,7 @@ class Dav2DepthPredictor {
  private:
   mutable models::DEFOMStereo model_{nullptr};
   std::string weights_;
+  int64_t min_size_ = 32;
 };
 
 // ---- datasets ----------------------------------------------------------------------------

@@ -9,10 +9,12 @@
 #include "eval/metrics.h"
 #include "io/formats.h"
 #include "util/atomic_file.h"
+#include "util/strings.h"
 
 namespace defom::eval {
 
 namespace fs = std::filesystem;
+using util::join_path;
 
 namespace {
 
@@ -68,8 +70,6 @@ cv::Mat nan_to_inf(cv::Mat f) {
   return f;
 }
 
-std::string join(const std::string& a, const std::string& b) { return (fs::path(a) / b).string(); }
-
 double parse_seconds(const std::string& text, const std::string& path) {
   const char* begin = text.c_str();
   char* end = nullptr;
@@ -100,7 +100,7 @@ void check_split_res(const std::string& split, char res) {
 
 std::string kitti_submission_path(const std::string& out_dir, const std::string& name) {
   check_name("KITTI image name", name);
-  return join(join(out_dir, "disp_0"), name + ".png");
+  return join_path(join_path(out_dir, "disp_0"), name + ".png");
 }
 
 void write_kitti_submission(const std::string& out_dir, const std::string& name,
@@ -121,8 +121,8 @@ SubmissionPaths middlebury_submission_paths(const std::string& out_dir, const st
   check_split_res(split, res);
   check_name("Middlebury scene", scene);
   check_method(method);
-  const std::string dir = join(join(out_dir, split + res), scene);
-  return {join(dir, "disp0" + method + ".pfm"), join(dir, "time" + method + ".txt")};
+  const std::string dir = join_path(join_path(out_dir, split + res), scene);
+  return {join_path(dir, "disp0" + method + ".pfm"), join_path(dir, "time" + method + ".txt")};
 }
 
 void write_middlebury_submission(const std::string& out_dir, const std::string& split, char res,
@@ -149,8 +149,8 @@ SubmissionEntry read_middlebury_submission(const std::string& out_dir, const std
 
 SubmissionPaths eth3d_submission_paths(const std::string& out_dir, const std::string& scene) {
   check_name("ETH3D scene", scene);
-  const std::string dir = join(out_dir, "low_res_two_view");
-  return {join(dir, scene + ".pfm"), join(dir, scene + ".txt")};
+  const std::string dir = join_path(out_dir, "low_res_two_view");
+  return {join_path(dir, scene + ".pfm"), join_path(dir, scene + ".txt")};
 }
 
 void write_eth3d_submission(const std::string& out_dir, const std::string& scene,

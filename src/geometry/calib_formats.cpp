@@ -154,6 +154,60 @@ void finish_raw(StereoCalibration& c, const std::string& name) {
 
 // ---- OpenCV FileStorage --------------------------------------------------------------------
 
+namespace {
+
+// A matrix, a list or a number under `key` as a CV_64F matrix (empty when the key is absent).
+cv::Mat read_matrix(const cv::FileStorage& fs, const std::string& key, const std::string& name) {
+  cv::FileNode n = fs[key];
+  if (n.empty() || n.isNone()) return {};
+  cv::Mat m;
+  try {
+    if (n.isMap()) {
+      n >> m;
+    } else if (n.isSeq()) {
+      std::vector<double> v;
+      n >> v;
+      m = cv::Mat(v, true).reshape(1, 1);
+    } else if (n.isReal() || n.isInt()) {
+      m = (cv::Mat_<double>(1, 1) << static_cast<double>(n));
+    }
+  } catch (const cv::Exception& e) {
+    fail(name, "key '" + key + "': not a matrix (" + e.err + ")");
+  }
+  if (m.empty()) fail(name, "key '" + key + "': not a matrix");
+  if (m.channels() != 1) m = m.reshape(1, m.rows);
+  m.convertTo(m, CV_64F);
+  for (int i = 0; i < static_cast<int>(m.total()); ++i) {
+    if (!std::isfinite(m.at<double>(i))) fail(name, "key '" + key + "': non-finite value");
+  }
+  return m;
+}
+
+// An image dimension under `key` (0 when absent).
+int read_dimension(const cv::FileStorage& fs, const std::string& key, const std::string& name) {
+  cv::FileNode n = fs[key];
+  if (n.empty() || n.isNone()) return 0;
+  if (!n.isInt() && !n.isReal()) fail(name, "key '" + key + "': not a number");
+  const double v = static_cast<double>(n);
+  if (v <= 0 || v > io::kMaxDim || v != std::floor(v))
+    fail(name, "key '" + key + "': not a valid image dimension");
+  return static_cast<int>(v);
+}
+
+// The names OpenCV's samples and stereoCalibrate users give each matrix, and ours.
+const std::vector<std::pair<std::string, std::string>>& matrix_aliases() {
+  // clang-format off
+  static const std::vector<std::pair<std::string, std::string>> aliases = {
+      {"K1", "K1"}, {"M1", "K1"}, {"cameraMatrix1", "K1"},
+      {"K2", "K2"}, {"M2", "K2"}, {"cameraMatrix2", "K2"},
+      {"D1", "D1"}, {"distCoeffs1", "D1"}, {"D2", "D2"}, {"distCoeffs2", "D2"},
+      {"R", "R"}, {"T", "T"}, {"R1", "R1"}, {"R2", "R2"}, {"P1", "P1"}, {"P2", "P2"}, {"Q", "Q"}};
+  // clang-format on
+  return aliases;
+}
+
+}  // namespace
+
 void read_opencv_file(const std::string& text, const std::string& name, OpenCVKeys& keys) {
   cv::FileStorage fs;
   try {
@@ -162,69 +216,18 @@ void read_opencv_file(const std::string& text, const std::string& name, OpenCVKe
     fail(name, std::string("not a valid OpenCV FileStorage file: ") + e.err);
   }
   if (!fs.isOpened()) fail(name, "not a valid OpenCV FileStorage file");
-  auto get_mat = [&](const std::string& key) -> cv::Mat {
-    cv::FileNode n = fs[key];
-    if (n.empty() || n.isNone()) return {};
-    cv::Mat m;
-    try {
-      if (n.isMap()) {
-        n >> m;
-      } else if (n.isSeq()) {
-        std::vector<double> v;
-        n >> v;
-        m = cv::Mat(v, true).reshape(1, 1);
-      } else if (n.isReal() || n.isInt()) {
-        m = (cv::Mat_<double>(1, 1) << static_cast<double>(n));
-      }
-    } catch (const cv::Exception& e) {
-      fail(name, "key '" + key + "': not a matrix (" + e.err + ")");
-    }
-    if (m.empty()) fail(name, "key '" + key + "': not a matrix");
-    if (m.channels() != 1) m = m.reshape(1, m.rows);
-    m.convertTo(m, CV_64F);
-    for (int i = 0; i < static_cast<int>(m.total()); ++i) {
-      if (!std::isfinite(m.at<double>(i))) fail(name, "key '" + key + "': non-finite value");
-    }
-    return m;
-  };
-  const std::vector<std::pair<std::string, std::string>> aliases = {{"K1", "K1"},
-                                                                    {"M1", "K1"},
-                                                                    {"cameraMatrix1", "K1"},
-                                                                    {"K2", "K2"},
-                                                                    {"M2", "K2"},
-                                                                    {"cameraMatrix2", "K2"},
-                                                                    {"D1", "D1"},
-                                                                    {"distCoeffs1", "D1"},
-                                                                    {"D2", "D2"},
-                                                                    {"distCoeffs2", "D2"},
-                                                                    {"R", "R"},
-                                                                    {"T", "T"},
-                                                                    {"R1", "R1"},
-                                                                    {"R2", "R2"},
-                                                                    {"P1", "P1"},
-                                                                    {"P2", "P2"},
-                                                                    {"Q", "Q"}};
-  for (const auto& [key, canon] : aliases) {
-    cv::Mat m = get_mat(key);
+  for (const auto& [key, canon] : matrix_aliases()) {
+    cv::Mat m = read_matrix(fs, key, name);
     if (!m.empty()) keys.mats[canon] = {m, name};
   }
-  auto get_int = [&](const std::string& key) -> int {
-    cv::FileNode n = fs[key];
-    if (n.empty() || n.isNone()) return 0;
-    if (!n.isInt() && !n.isReal()) fail(name, "key '" + key + "': not a number");
-    const double v = static_cast<double>(n);
-    if (v <= 0 || v > io::kMaxDim || v != std::floor(v))
-      fail(name, "key '" + key + "': not a valid image dimension");
-    return static_cast<int>(v);
-  };
   for (const auto& [w, h] : std::vector<std::pair<std::string, std::string>>{
            {"image_width", "image_height"}, {"width", "height"}}) {
-    const int wv = get_int(w), hv = get_int(h);
+    const int wv = read_dimension(fs, w, name), hv = read_dimension(fs, h, name);
     if ((wv == 0) != (hv == 0)) fail(name, "key '" + (wv ? h : w) + "' missing");
     if (wv) keys.width = wv, keys.height = hv;
   }
   for (const std::string key : {"imageSize", "image_size"}) {
-    cv::Mat s = get_mat(key);
+    cv::Mat s = read_matrix(fs, key, name);
     if (s.empty()) continue;
     if (s.total() != 2) fail(name, "key '" + key + "': expected [width, height]");
     const double w = s.at<double>(0), h = s.at<double>(1);

@@ -468,9 +468,11 @@ void apply_file(Config& cfg, const fs::path& path, const std::string& shown, con
   stack.pop_back();
 }
 
-void apply_override_impl(Config& cfg, const std::string& assignment,
+void apply_override_impl(Config& cfg, const ConfigOverride& override_,
                          std::map<std::string, std::string>* provenance) {
-  const std::string shown = "override '" + assignment + "'";
+  const std::string& assignment = override_.assignment;
+  const std::string shown = override_.flag.empty() ? "override '" + assignment + "'"
+                                                   : override_.flag + " (" + assignment + ")";
   const size_t eq = assignment.find('=');
   if (eq == std::string::npos)
     fail(shown + ": expected KEY=VALUE (e.g. train.lr=1e-4 or model.hidden_dims=[128,128,128])");
@@ -535,14 +537,14 @@ void apply_override_impl(Config& cfg, const std::string& assignment,
 // Public API
 
 Config load_config(const std::vector<std::string>& files,
-                   const std::vector<std::string>& overrides) {
+                   const std::vector<ConfigOverride>& overrides) {
   Config cfg;
   std::map<std::string, std::string> provenance;
   for (const std::string& file : files) {
     std::vector<fs::path> stack;
     apply_file(cfg, file, file, nullptr, YAML::Mark::null_mark(), stack, &provenance);
   }
-  for (const std::string& o : overrides) apply_override_impl(cfg, o, &provenance);
+  for (const ConfigOverride& o : overrides) apply_override_impl(cfg, o, &provenance);
   const std::vector<Problem> problems = check(cfg);
   if (!problems.empty()) throw_problems(cfg, problems, &provenance);
   return cfg;
@@ -560,9 +562,9 @@ void apply_yaml_text(Config& cfg, const std::string& yaml_text, const std::strin
   cfg = std::move(updated);
 }
 
-void apply_override(Config& cfg, const std::string& assignment) {
+void apply_override(Config& cfg, const ConfigOverride& override_) {
   Config updated = cfg;  // all or nothing: cfg is unchanged when this throws
-  apply_override_impl(updated, assignment, nullptr);
+  apply_override_impl(updated, override_, nullptr);
   cfg = std::move(updated);
 }
 

@@ -6,6 +6,7 @@
 #include <map>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace defom {
@@ -226,16 +227,29 @@ class ConfigError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// Layers the YAML files in order over the defaults, then applies the `a.b=c` overrides
-// (values in YAML syntax, lists as [1,2]); then validates. Throws ConfigError.
+// One `a.b=c` override (value in YAML syntax, lists as [1,2]) and, when a binary's flag wrote it
+// (`--dataset` for eval.datasets), that flag: errors then say "set at --dataset" rather than
+// quoting the assignment.
+struct ConfigOverride {
+  std::string assignment;
+  std::string flag;  // "" for --set and the library's own overrides
+  ConfigOverride(std::string a, std::string f = "") : assignment(std::move(a)), flag(std::move(f)) {}
+  ConfigOverride(const char* a) : assignment(a) {}
+  bool operator==(const ConfigOverride& o) const {
+    return assignment == o.assignment && flag == o.flag;
+  }
+};
+
+// Layers the YAML files in order over the defaults, then applies the overrides; then validates.
+// Throws ConfigError.
 Config load_config(const std::vector<std::string>& files,
-                   const std::vector<std::string>& overrides = {});
+                   const std::vector<ConfigOverride>& overrides = {});
 
 // Applies one YAML document (already read) or one override onto cfg; `origin` names it in errors.
 // A document's `include:` files (one name or a list) are applied before its own keys, resolved
 // relative to the directory of `origin`; data.roots entries merge into the existing map.
 void apply_yaml_text(Config& cfg, const std::string& yaml_text, const std::string& origin);
-void apply_override(Config& cfg, const std::string& assignment);
+void apply_override(Config& cfg, const ConfigOverride& override_);
 
 // Range and consistency checks (throws ConfigError naming the key).
 void validate(const Config& cfg);

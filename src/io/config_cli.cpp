@@ -69,7 +69,7 @@ void push_flag_override(ConfigOptions& opts, const std::string& flag,
   } catch (const ConfigError& e) {
     throw CLI::ValidationError(flag, e.what());
   }
-  opts.flag_overrides.push_back(assignment);
+  opts.flag_overrides.push_back({assignment, flag});
 }
 
 CLI::Option* add_override(CLI::App& app, ConfigOptions& opts, const std::string& flag,
@@ -212,18 +212,18 @@ void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& g
   };
   for (const auto& n : numbers) add_key_option(app, opts, n.flag, n.key, n.help)->group(group);
   app.add_flag_callback(
-         "--confidence", [&opts] { opts.flag_overrides.push_back("camera.confidence=true"); },
+         "--confidence", [&opts] { opts.flag_overrides.push_back({"camera.confidence=true", "--confidence"}); },
          "left-right consistency: a second forward on the mirrored, swapped pair (doubles the "
          "time); writes <disp>_conf.pfm/.png (exp(-|dL - dR|)) and <disp>_occ.png "
          "(camera.confidence)")
       ->group(group);
 }
 
-std::vector<std::string> layered_overrides(const ConfigOptions& opts) {
-  std::vector<std::string> overrides = opts.overrides;
+std::vector<ConfigOverride> layered_overrides(const ConfigOptions& opts) {
+  std::vector<ConfigOverride> overrides(opts.overrides.begin(), opts.overrides.end());
   if (opts.torchrun_environment) {
-    const auto env = torchrun_environment_overrides();
-    overrides.insert(overrides.end(), env.begin(), env.end());
+    for (const auto& o : torchrun_environment_overrides())
+      overrides.push_back({o, "the torchrun environment"});
   }
   overrides.insert(overrides.end(), opts.flag_overrides.begin(), opts.flag_overrides.end());
   return overrides;

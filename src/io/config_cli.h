@@ -28,8 +28,9 @@ struct ConfigOptions {
   bool print_keys = false;                // --print-keys
   // torchrun's variables (add_distributed_options): read by resolve_config, applied after --set.
   bool torchrun_environment = false;
-  // Overrides from a binary's own flags (add_iteration_options, ...), applied last.
-  std::vector<std::string> flag_overrides;
+  // Overrides from a binary's own flags (add_iteration_options, ...), applied last; each
+  // names its flag in errors.
+  std::vector<ConfigOverride> flag_overrides;
 };
 
 // Registers --config/-c, --set/-s, --print-config and --print-keys on app, writing into opts (which
@@ -76,7 +77,7 @@ void add_camera_options(CLI::App& app, ConfigOptions& opts, const std::string& g
 
 // The overrides in the order they apply: --set, then the environment (torchrun_environment),
 // then the binary's own flags. What resolve_config applies, and a sweep applies to each variant.
-std::vector<std::string> layered_overrides(const ConfigOptions& opts);
+std::vector<ConfigOverride> layered_overrides(const ConfigOptions& opts);
 
 // load_config(opts.config_files, layered_overrides(opts)): defaults -> files -> --set ->
 // environment -> flags -> validate. Throws ConfigError.

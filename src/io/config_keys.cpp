@@ -20,6 +20,8 @@ namespace config_detail {
         description}
 // clang-format on
 
+// One row per key, in print order: long because it is the whole table (a row is a key, its
+// description the docs' "Every key" line), not because it does much.
 const std::vector<Field>& fields() {
   static const std::vector<Field> table = {
       DEFOM_FIELD(model, dinov2_encoder,

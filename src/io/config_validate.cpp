@@ -133,14 +133,10 @@ void check_custom(Checker& c, const std::string& name, const CustomDatasetConfig
 
 }  // namespace
 
-std::vector<Problem> check(const Config& cfg) {
-  Checker c;
-  const ModelConfig& m = cfg.model;
-  const TrainConfig& t = cfg.train;
-  const EvalConfig& e = cfg.eval;
-  const DataConfig& d = cfg.data;
+namespace {
 
-  // Non-finite numbers anywhere.
+// Non-finite numbers anywhere.
+void check_finite(Checker& c, const Config& cfg) {
   for (const Field& f : fields()) {
     std::visit(
         [&](auto get) {
@@ -158,8 +154,11 @@ std::vector<Problem> check(const Config& cfg) {
         },
         f.get);
   }
+}
 
-  // model
+// The scale iterations of train and eval are checked against model.scale_update here, the one
+// place the rule lives: the model and the predictor trust a validated config.
+void check_model(Checker& c, const ModelConfig& m, const TrainConfig& t, const EvalConfig& e) {
   c.one_of<std::string>("model.dinov2_encoder", m.dinov2_encoder, {"vits", "vitb", "vitl", "vitg"},
                         "must be one of vits, vitb, vitl, vitg");
   c.one_of<std::string>("model.context_norm", m.context_norm,
@@ -197,8 +196,9 @@ std::vector<Problem> check(const Config& cfg) {
               " and eval.scale_iters = " + std::to_string(e.scale_iters) +
               ": without the scale update block there are no scale iterations; set "
               "train.scale_iters and eval.scale_iters to 0 (or model.scale_update to true)");
+}
 
-  // train
+void check_train(Checker& c, const TrainConfig& t, const DataConfig& d) {
   if (t.name.empty()) c.add("train.name", "must not be empty (it names the checkpoint files)");
   c.at_least("train.batch_size", t.batch_size, 1);
   c.positive("train.lr", t.lr);
@@ -259,8 +259,9 @@ std::vector<Problem> check(const Config& cfg) {
   c.at_least("train.save_latest_ckpt_freq", t.save_latest_ckpt_freq, 1);
   c.at_least("train.save_ckpt_freq", t.save_ckpt_freq, 1);
   c.at_least("train.log_freq", t.log_freq, 1);
+}
 
-  // eval
+void check_eval(Checker& c, const EvalConfig& e, const TrainConfig& t, const DataConfig& d) {
   c.at_least("eval.valid_iters", e.valid_iters, 1);
   if (e.scale_iters < 0 || e.scale_iters > e.valid_iters)
     c.add("eval.scale_iters",
@@ -269,15 +270,16 @@ std::vector<Problem> check(const Config& cfg) {
     check_dataset_name(c, "eval.datasets", ds, known_eval_datasets(), d);
   if (!t.val_dataset.empty())
     check_dataset_name(c, "train.val_dataset", t.val_dataset, known_eval_datasets(), d);
+}
 
-  // data
+void check_data(Checker& c, const DataConfig& d) {
   if (d.datasets_root.empty()) c.add("data.datasets_root", "must not be empty");
   for (const auto& kv : d.roots)
     if (kv.first.empty()) c.add("data.roots", "has an entry with an empty dataset name");
   for (const auto& [name, cd] : d.custom) check_custom(c, name, cd);
+}
 
-  // camera
-  const CameraConfig& cam = cfg.camera;
+void check_camera(Checker& c, const CameraConfig& cam) {
   if (!(cam.rectify_alpha >= 0 && cam.rectify_alpha <= 1))
     c.add("camera.rectify_alpha", "must be in [0, 1] (0 = only valid pixels, 1 = all kept)");
   if (!(cam.lr_tau >= 0)) c.add("camera.lr_tau", "must be >= 0 (pixels)");
@@ -289,9 +291,10 @@ std::vector<Problem> check(const Config& cfg) {
     c.add("camera.min_confidence", "must be in [0, 1]");
   else if (cam.min_confidence > 0 && !cam.confidence)
     c.add("camera.min_confidence", "needs camera.confidence (the left-right check) to be true");
+}
 
-  // dist (defom_train's distributed run)
-  const DistConfig& ds = cfg.dist;
+// defom_train's distributed run.
+void check_dist(Checker& c, const DistConfig& ds) {
   c.at_least("dist.world_size", ds.world_size, 1);
   c.range("dist.rank", ds.rank, 0, std::max(0, ds.world_size - 1), " (0 to dist.world_size - 1)");
   const int local_world = ds.resolved_local_world_size();
@@ -309,7 +312,19 @@ std::vector<Problem> check(const Config& cfg) {
   if (ds.master_addr.empty()) c.add("dist.master_addr", "must not be empty");
   c.range("dist.master_port", ds.master_port, 1, 65535);
   c.at_least("dist.timeout_s", ds.timeout_s, 1);
+}
 
+}  // namespace
+
+std::vector<Problem> check(const Config& cfg) {
+  Checker c;
+  check_finite(c, cfg);
+  check_model(c, cfg.model, cfg.train, cfg.eval);
+  check_train(c, cfg.train, cfg.data);
+  check_eval(c, cfg.eval, cfg.train, cfg.data);
+  check_data(c, cfg.data);
+  check_camera(c, cfg.camera);
+  check_dist(c, cfg.dist);
   return c.problems();
 }
 

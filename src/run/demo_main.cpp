@@ -9,7 +9,7 @@
 #include <iostream>
 
 #include "data/datasets.h"
-#include "data/synth.h"
+#include "synth/synth.h"
 #include "eval/evaluate.h"
 #include "io/config_cli.h"
 #include "io/formats.h"
@@ -92,8 +92,8 @@ int demo_main(int argc, char** argv) {
   CLI::App& app = a.cli();
   std::vector<std::string> ckpts, names;
   // The Aloe pair, which defom_synth holds out of its textures (the same list, so the two agree).
-  const std::string doc = std::string(defom::data::kSynthTextureDir) + "/";
-  const auto& aloe = defom::data::kSynthHeldOutTextures;
+  const std::string doc = std::string(defom::synth::kSynthTextureDir) + "/";
+  const auto& aloe = defom::synth::kSynthHeldOutTextures;
   std::string left = doc + aloe[0], right = doc + aloe[1], gt = doc + aloe[2],
               out = "results/quickstart";
   double scale = 0.25;

@@ -8,8 +8,8 @@
 #include <iostream>
 
 #include "eval/dav2_affine.h"
-#include "eval/eval_cli.h"
-#include "eval/sweep.h"
+#include "run/eval.h"
+#include "run/eval_sweep.h"
 #include "io/config_cli.h"
 #include "models/runtime.h"
 #include "run/app.h"
@@ -22,8 +22,8 @@ namespace {
 // Everything defom_eval's flags set besides configuration keys.
 struct EvalFlags {
   infer::PredictorOptions weights;
-  eval::EvalRunOptions run;
-  eval::SubmitRunOptions submit_run;
+  run::EvalRunOptions run;
+  run::SubmitRunOptions submit_run;
   std::vector<std::string> sweep_tables;
   std::string sweep_dir, ckpt_dir, table_out;
   bool submit = false, dav2_affine = false;
@@ -56,10 +56,10 @@ void add_evaluation_flags(App& a, EvalFlags& f) {
                "random order's, in the log, the JSON and the markdown table");
   add_key_option(app, config, "--lr-tau", "camera.lr_tau",
                  "left-right consistency threshold in pixels (default 1)");
-  app.add_flag("--time-960x540", f.run.time_forward,
+  app.add_flag("--time-960x540", f.run.timing.enabled,
                "also time one forward of a synthetic 960x540 input after a warm-up (the "
                "paper's runtime column; slow on CPU); JSON key time_960x540_s");
-  app.add_option("--timing-warmup", f.run.time_warmup,
+  app.add_option("--timing-warmup", f.run.timing.warmup,
                  "untimed forwards before the timed one (--time-960x540; --submit: on each "
                  "dataset's first image)")
       ->capture_default_str();
@@ -103,19 +103,19 @@ void add_mode_flags(CLI::App& app, EvalFlags& f) {
 }
 
 // --sweep: each variant config of the folder with the --set and flag overrides.
-int run_eval_sweep(const App& a, const EvalFlags& f) {
+int sweep_mode(const App& a, const EvalFlags& f) {
   const ConfigOptions& config = a.config_options();
   if (!config.config_files.empty() || !f.weights.ckpt.empty()) {
     throw std::invalid_argument(
         "--sweep takes the variant configs from its folder and the checkpoints from "
         "--ckpt-dir: do not combine it with --config or --ckpt (use --set)");
   }
-  eval::SweepOptions w;
+  run::EvalSweepOptions w;
   w.config_dir = f.sweep_dir;
   w.overrides = layered_overrides(config);
   const auto variant_configs = [&] {
     std::vector<std::pair<std::string, Config>> out;
-    for (const auto& file : eval::list_variant_configs(f.sweep_dir))
+    for (const auto& file : run::list_variant_configs(f.sweep_dir))
       out.emplace_back(std::filesystem::path(file).stem().string(),
                        load_config({file}, w.overrides));
     return out;
@@ -124,27 +124,22 @@ int run_eval_sweep(const App& a, const EvalFlags& f) {
   w.ckpt_dir = f.ckpt_dir;
   w.fill_deterministic = f.weights.fill_deterministic;
   w.strict = f.weights.strict;
-  w.time_forward = f.run.time_forward;
-  w.time_warmup = f.run.time_warmup;
+  w.timing = f.run.timing;
   w.evaluate = f.run.evaluate;
   w.json_out = f.run.json_out;
   w.table_out = f.table_out.empty() ? f.submit_run.out_dir : f.table_out;  // --out: the table
-  const auto doc = eval::run_sweep(w, std::cout);
+  const auto doc = run::run_eval_sweep(w, std::cout);
   return doc["failed"].get<int>() > 0 ? 1 : 0;
 }
 
 // --dav2-affine: the DAv2 depth of the configured variant, aligned per image.
 void run_dav2(const Config& cfg, const EvalFlags& f) {
-  eval::Dav2Options d;
-  d.ckpt = f.weights.ckpt;
-  d.fill_deterministic = f.weights.fill_deterministic;
-  d.strict = f.weights.strict;
   eval::Dav2RunOptions r;
   r.json_out = f.run.json_out;
   r.save_dir = f.run.evaluate.save_dir;
   r.log = &std::cout;
   r.limit = f.run.evaluate.limit;
-  eval::Dav2DepthPredictor predictor(cfg.model, d);
+  eval::Dav2DepthPredictor predictor(cfg.model, f.weights);
   eval::run_dav2_affine(predictor, cfg, r, std::cout);
 }
 
@@ -168,10 +163,10 @@ int eval_main(int argc, char** argv) {
     models::configure_runtime(a.threads());
     f.run.evaluate.log = &std::cout;
     if (!f.sweep_tables.empty()) {
-      eval::write_sweep_table(f.sweep_tables, f.table_out, std::cout);
+      run::write_sweep_table(f.sweep_tables, f.table_out, std::cout);
       return 0;
     }
-    if (!f.sweep_dir.empty()) return run_eval_sweep(a, f);
+    if (!f.sweep_dir.empty()) return sweep_mode(a, f);
     const auto resolved = a.resolve_config();
     if (!resolved) return 0;
     const Config& cfg = *resolved;
@@ -185,11 +180,11 @@ int eval_main(int argc, char** argv) {
     if (f.submit) {
       f.submit_run.json_out = f.run.json_out;
       f.submit_run.limit = f.run.evaluate.limit;
-      f.submit_run.warmup = f.run.time_warmup;
-      eval::run_submission(predictor, cfg, f.submit_run, std::cout);
+      f.submit_run.warmup = f.run.timing.warmup;
+      run::run_submission(predictor, cfg, f.submit_run, std::cout);
       return 0;
     }
-    eval::run_evaluation(predictor, cfg, f.run, std::cout);
+    run::run_evaluation(predictor, cfg, f.run, std::cout);
     return 0;
   });
 }

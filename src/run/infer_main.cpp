@@ -5,7 +5,7 @@
 #include <CLI/CLI.hpp>
 #include <iostream>
 
-#include "infer/infer.h"
+#include "run/infer.h"
 #include "io/config_cli.h"
 #include "models/runtime.h"
 #include "run/app.h"
@@ -29,7 +29,7 @@ int infer_main(int argc, char** argv) {
   ConfigOptions& config_opts = a.config_options();
   std::string left, right;
   defom::infer::PredictorOptions popts;
-  defom::infer::InferOptions iopts;
+  defom::run::InferOptions iopts;
   iopts.out = "results/infer";
   bool no_png = false;
   app.add_option("--left", left, "left image, folder of left images, or glob (quote it)");
@@ -77,13 +77,13 @@ int infer_main(int argc, char** argv) {
     a.configure_runtime(cfg);
     iopts.write_png = !no_png;
     iopts.camera = cfg.camera;
-    auto pairs = defom::infer::expand_pairs(left, right);
+    auto pairs = defom::run::expand_pairs(left, right);
     defom::infer::Predictor predictor(cfg, popts);
     std::cerr << "defom_infer: " << cfg.model.dinov2_encoder << " model, "
               << predictor.model()->count_parameters(true) / 1e6 << "M trainable parameters, "
               << pairs.size() << " pair(s), " << predictor.iters() << " iterations ("
               << predictor.scale_iters() << " scale updates)\n";
-    defom::infer::run_inference(predictor, pairs, iopts, std::cerr);
+    defom::run::run_inference(predictor, pairs, iopts, std::cerr);
     return 0;
   });
 }

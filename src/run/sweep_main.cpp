@@ -8,7 +8,7 @@
 #include "models/runtime.h"
 #include "run/app.h"
 #include "run/mains.h"
-#include "train/experiments.h"
+#include "run/sweep.h"
 
 namespace defom::run {
 
@@ -30,7 +30,7 @@ int sweep_main(int argc, char** argv) {
       "results/grid");
   CLI::App& app = a.cli();
   ConfigOptions& config_opts = a.config_options();
-  defom::train::TrainingSweepOptions opts;
+  defom::run::TrainingSweepOptions opts;
   std::vector<std::string> grid;
   bool table_only = false;
   app.add_option("--configs", opts.config_dir,
@@ -45,7 +45,7 @@ int sweep_main(int argc, char** argv) {
   add_key_option(app, config_opts, "--seed", "train.seed", "seed of every variant");
   defom::add_evaluation_options(app, config_opts);
   app.add_option("--limit", opts.evaluate.limit, "evaluate the first N images of each dataset");
-  app.add_flag("--time-960x540", opts.time_forward, "also time one 960x540 forward per variant");
+  app.add_flag("--time-960x540", opts.timing.enabled, "also time one 960x540 forward per variant");
   app.add_option("--rank", opts.rank, "this process's share: variants k with k % world == rank");
   app.add_option("--world", opts.world, "number of processes sharing the sweep (default 1)");
   app.add_flag("--stop-on-error", opts.stop_on_variant_error,
@@ -57,21 +57,21 @@ int sweep_main(int argc, char** argv) {
   return a.run(argc, argv, [&]() -> int {
     opts.base_configs = config_opts.config_files;
     opts.overrides = layered_overrides(config_opts);
-    for (const auto& g : grid) opts.grid.push_back(defom::train::parse_grid_axis(g));
+    for (const auto& g : grid) opts.grid.push_back(defom::run::parse_grid_axis(g));
     const auto variant_configs = [&] {
       std::vector<std::pair<std::string, defom::Config>> out;
-      for (const auto& v : defom::train::list_variants(opts)) out.emplace_back(v.name, v.config);
+      for (const auto& v : defom::run::list_variants(opts)) out.emplace_back(v.name, v.config);
       return out;
     };
     if (defom::maybe_print_variant_configs(config_opts, variant_configs, std::cout)) return 0;
     if (table_only) {
-      const auto doc = defom::train::write_training_sweep_table(opts);
+      const auto doc = defom::run::write_training_sweep_table(opts);
       std::cout << doc["table"].get<std::string>();
       if (!doc["pending"].empty()) std::cout << "pending: " << doc["pending"].dump() << "\n";
       return 0;
     }
     models::configure_runtime(a.threads());
-    const auto doc = defom::train::run_training_sweep(opts, std::cout);
+    const auto doc = defom::run::run_training_sweep(opts, std::cout);
     return doc["failed"].get<int>() > 0 ? 1 : 0;
   });
 }

@@ -1,12 +1,12 @@
 // defom_synth (apps/defom_synth.cpp calls synth_main): a synthetic stereo set with exact ground
-// truth in the Scene Flow layout (src/data/synth.h), readable by the Scene Flow readers,
+// truth in the Scene Flow layout (src/synth/synth.h), readable by the Scene Flow readers,
 // augmentation and evaluation unchanged.
 #include <CLI/CLI.hpp>
 #include <cstdio>
 #include <iostream>
 #include <string>
 
-#include "data/synth.h"
+#include "synth/synth.h"
 #include "run/app.h"
 #include "run/mains.h"
 
@@ -16,7 +16,7 @@ namespace {
 
 // What defom_synth's flags set.
 struct SynthFlags {
-  data::SynthOptions o;
+  synth::SynthOptions o;
   std::string size = "256x512";
   bool no_photometric = false, no_final = false, no_photos = false, check = false, dry_run = false;
   SynthFlags() { o.out = "datasets/Synthetic"; }
@@ -88,7 +88,7 @@ int run_synth(SynthFlags& f) {
   f.o.final_pass = !f.no_final;
   if (f.no_photos) f.o.texture_dir.clear();
   if (f.dry_run) {
-    const defom::data::SynthCounts n = defom::data::synthetic_counts(f.o);
+    const defom::synth::SynthCounts n = defom::synth::synthetic_counts(f.o);
     std::cout << "defom_synth: would write " << n.things_train + n.monkaa + n.driving
               << " training pairs (" << n.things_train << " FlyingThings3D TRAIN, " << n.monkaa
               << " Monkaa, " << n.driving << " Driving) and " << n.things_test << " TEST pairs of "
@@ -97,11 +97,11 @@ int run_synth(SynthFlags& f) {
     return 0;
   }
   if (f.check) {
-    const std::string why = defom::data::synthetic_output_difference(f.o);
+    const std::string why = defom::synth::synthetic_output_difference(f.o);
     std::cout << "defom_synth: " << (why.empty() ? f.o.out + " is up to date" : why) << "\n";
     return why.empty() ? 0 : 3;
   }
-  const defom::data::SynthReport r = defom::data::generate_synthetic(f.o, &std::cerr);
+  const defom::synth::SynthReport r = defom::synth::generate_synthetic(f.o, &std::cerr);
   const int total = r.things_train + r.monkaa + r.driving + r.things_test;
   if (f.o.layout == "list") {
     std::cout << "defom_synth: wrote " << total << " pairs (" << r.out

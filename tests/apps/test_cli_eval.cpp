@@ -229,7 +229,7 @@ TEST(CliEval, RefusalsNameTheProblem) {
   expect_refusals({
       // The dataset: unknown, or its root missing.
       {e, tiny_eval() + Args{"--dataset", "flyingthings"},
-       "eval.datasets = [flyingthings] (set at override 'eval.datasets=[\"flyingthings\"]'): "
+       "eval.datasets = [flyingthings] (set at --dataset (eval.datasets=[\"flyingthings\"])): "
        "unknown dataset 'flyingthings' (did you mean 'things'?)"},
       {e,
        Args{"--config", no_roots, "--fill-deterministic", "--dataset", "things", "--root",

@@ -281,7 +281,7 @@ TEST(CliInfer, RefusalsNameTheProblem) {
        tiny() + pair0() +
            Args{"--out", out, "--calib", calib, "--cloud", tmp.file("c.ply"), "--min-confidence",
                 "0.5"},
-       "camera.min_confidence = 0.5 (set at override 'camera.min_confidence=0.5'): needs "
+       "camera.min_confidence = 0.5 (set at --min-confidence (camera.min_confidence=0.5)): needs "
        "camera.confidence"},
       {i,
        tiny() + pair0() +

@@ -234,7 +234,7 @@ cv::Mat textured_rgb_float(int h, int w, int seed, int shift) {
 class Dav2Model : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    Dav2Options o;
+    infer::PredictorOptions o;
     o.fill_deterministic = true;
     predictor_ = std::make_unique<Dav2DepthPredictor>(vits_dav2(), o);
   }
@@ -363,7 +363,7 @@ TEST(Dav2ModelCheckpoint, TakesTheDav2PartOfAnyVariantsCheckpoint) {
   defom::models::fill_deterministic(*full);
   full->eval();
   defom::models::save_checkpoint(full, t.path("full.pth"));
-  Dav2Options o;
+  infer::PredictorOptions o;
   o.ckpt = t.path("full.pth");
   const Dav2DepthPredictor from_ckpt(vits_dav2(), o);
   EXPECT_EQ(from_ckpt.weights(), o.ckpt);
@@ -406,13 +406,13 @@ TEST(Dav2ModelCheckpoint, TakesTheDav2PartOfAnyVariantsCheckpoint) {
 TEST(Dav2ModelErrors, NeedsDepthHeadAndWeights) {
   ModelConfig no_di;
   no_di.depth_init = false;
-  Dav2Options fill;
+  infer::PredictorOptions fill;
   fill.fill_deterministic = true;
   EXPECT_THROW(Dav2DepthPredictor(no_di, fill), std::invalid_argument);
   ModelConfig c;
   c.dav2_checkpoint.clear();
-  EXPECT_THROW(Dav2DepthPredictor(c, Dav2Options{}), std::invalid_argument);
-  Dav2Options both = fill;
+  EXPECT_THROW(Dav2DepthPredictor(c, infer::PredictorOptions{}), std::invalid_argument);
+  infer::PredictorOptions both = fill;
   both.ckpt = "x.pth";
   EXPECT_THROW(Dav2DepthPredictor(c, both), std::invalid_argument);
 }

@@ -506,6 +506,16 @@ TEST(ConfigValidate, ReportsEveryProblemAndWhereItWasSet) {
   EXPECT_CONTAINS(msg, "train.batch_size = 0 (set at override 'train.batch_size=0')");
 }
 
+// An override a binary's flag wrote names the flag (io/config_cli.h add_key_option), both when
+// validation refuses its value and when the assignment itself is wrong.
+TEST(ConfigValidate, NamesTheFlagThatSetAKey) {
+  std::string msg =
+      error_of([&] { defom::load_config({}, {{"train.batch_size=0", "--batch-size"}}); });
+  EXPECT_CONTAINS(msg, "train.batch_size = 0 (set at --batch-size (train.batch_size=0))");
+  msg = error_of([&] { defom::load_config({}, {{"train.batch_sise=2", "--batch-size"}}); });
+  EXPECT_CONTAINS(msg, "--batch-size (train.batch_sise=2): unknown key");
+}
+
 // ---------------------------------------------------------------------------------------------
 // Includes
 

@@ -76,7 +76,7 @@ TEST(TrainBench, OperatorProfileShowsTheBackwardByShape) {
 TEST(TrainBench, LoaderDeliversTheBatchesItTimes) {
   defom::testing::TempDir tmp("bench_loader");
   const auto s = defom::testing::small_synth(tmp.file("Synthetic"), 4, 1, 16);
-  data::generate_synthetic(s);
+  synth::generate_synthetic(s);
   Config cfg;
   cfg.data.roots["sceneflow"] = s.out;
   cfg.train.batch_size = 2;

@@ -9,8 +9,8 @@
 #include <sstream>
 
 #include "data/datasets.h"
-#include "data/synth.h"
-#include "eval/eval_cli.h"
+#include "synth/synth.h"
+#include "run/eval.h"
 #include "io/formats.h"
 #include "synth_util.h"
 #include "test_util.h"
@@ -22,7 +22,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-data::SynthOptions synth_options(const std::string& out, const std::string& layout) {
+synth::SynthOptions synth_options(const std::string& out, const std::string& layout) {
   return defom::testing::small_synth(out, 4, 3, 24, layout);
 }
 
@@ -45,8 +45,8 @@ Config finetune_config(const std::string& dir, const std::string& list_root) {
 TEST(FinetuneCustom, SynthListLayoutTrainsAndScoresAsTheSceneFlowReader) {
   defom::testing::TempDir tmp("ft_custom");
   const std::string sf = tmp.file("sceneflow"), lst = tmp.file("list");
-  data::generate_synthetic(synth_options(sf, "sceneflow"));
-  data::generate_synthetic(synth_options(lst, "list"));
+  synth::generate_synthetic(synth_options(sf, "sceneflow"));
+  synth::generate_synthetic(synth_options(lst, "list"));
   // The same bytes under both layouts (final pass, left-view disparity).
   EXPECT_EQ(
       defom::testing::slurp(lst + "/test/left/000001.png"),
@@ -75,10 +75,10 @@ TEST(FinetuneCustom, SynthListLayoutTrainsAndScoresAsTheSceneFlowReader) {
   Config eval_cfg = cfg;
   eval_cfg.eval.datasets = {"things", "custom:synth_test"};
   infer::Predictor predictor(eval_cfg, popts);
-  eval::EvalRunOptions ropts;
+  run::EvalRunOptions ropts;
   ropts.evaluate.save_dir = tmp.file("eval");
   std::ostringstream elog;
-  const auto doc = eval::run_evaluation(predictor, eval_cfg, ropts, elog);
+  const auto doc = run::run_evaluation(predictor, eval_cfg, ropts, elog);
   const auto& things = doc["datasets"]["things"];
   const auto& custom = doc["datasets"]["custom:synth_test"];
   ASSERT_EQ(custom["images"], 3);

@@ -27,7 +27,7 @@
 #include <thread>
 #include <vector>
 
-#include "data/synth.h"
+#include "synth/synth.h"
 #include "io/checkpoint.h"
 #include "io/config.h"
 #include "models/defom_stereo.h"
@@ -114,14 +114,14 @@ TEST(KillDuringCheckpoint, PreviousLatestCheckpointSurvivesAndResumes) {
   defom::testing::TempDir tmp("kill_ckpt");
   const auto t0 = Clock::now();
 
-  data::SynthOptions so;
+  synth::SynthOptions so;
   so.out = tmp.file("SceneFlow");
   so.train = 3;
   so.test = 1;
   so.height = 96;
   so.width = 128;
   so.threads = 1;
-  data::generate_synthetic(so);
+  synth::generate_synthetic(so);
 
   // The paper's baseline variant (no DAv2 weights needed), one iteration per step, latest.pth
   // saved after every step.

@@ -14,7 +14,7 @@
 #include <map>
 #include <sstream>
 
-#include "data/synth.h"
+#include "synth/synth.h"
 #include "io/checkpoint.h"
 #include "synth_util.h"
 #include "test_util.h"
@@ -50,7 +50,7 @@ const std::string& synth_root() {
   static const defom::testing::TempDir dir("trainer_wiring_synth");
   static const std::string root = [] {
     const auto o = defom::testing::small_synth(dir.file("Synthetic"), 4, 1);
-    data::generate_synthetic(o);
+    synth::generate_synthetic(o);
     return o.out;
   }();
   return root;

@@ -17,7 +17,7 @@ namespace {
 const std::map<std::string, int>& layers() {
   static const std::map<std::string, int> l = {
       {"util", 0}, {"io", 1},    {"geometry", 2}, {"viz", 2},   {"models", 3},
-      {"data", 3}, {"infer", 4}, {"eval", 5},     {"train", 6}, {"run", 7}};
+      {"data", 3}, {"synth", 3}, {"infer", 4}, {"eval", 5}, {"train", 6}, {"run", 7}};
   return l;
 }
 

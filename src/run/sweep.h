@@ -5,7 +5,7 @@
 // values; then train.name = the variant, train.checkpoint_dir/log_dir under <out>.
 // Each variant is trained with the shared budget (--steps, --seed, --set), resumed when a previous
 // sweep was interrupted, skipped when it already finished with the same configuration, then
-// evaluated; one table (eval::sweep_table: variant, switches, grid values, trainable parameters,
+// evaluated; one table (run::sweep_table: variant, switches, grid values, trainable parameters,
 // 960x540 forward time, training time, metrics) and its JSON are rewritten as each variant ends.
 //
 // Files under <out>:
@@ -29,8 +29,9 @@
 
 #include "eval/evaluate.h"
 #include "io/config.h"
+#include "run/eval.h"
 
-namespace defom::train {
+namespace defom::run {
 
 // One --grid KEY=V1,V2,...: values split at commas outside brackets (so [64,128] stays one).
 struct GridAxis {
@@ -53,12 +54,12 @@ struct TrainingSweepOptions {
   std::vector<std::string> base_configs;
   std::string config_dir;              // --configs: one variant per *.yaml (sorted); "" = none
   std::vector<GridAxis> grid;          // --grid, in order (the first varies slowest)
-  std::vector<std::string> overrides;  // --set, shared by every variant (the budget, the data)
+  std::vector<ConfigOverride> overrides;  // --set and flags, shared by every variant (the budget, the data)
   std::string out;                     // the sweep's folder
   // The evaluation (datasets, resolution, iterations, on-error) is each variant's eval section
   // after the overrides (defom_sweep's --dataset, --res, --on-error write eval.* keys).
   eval::EvaluateOptions evaluate;      // limit, save_dir (log is the sweep's)
-  bool time_forward = false;           // also time one 960x540 forward per variant
+  ForwardTiming timing;                // also time one 960x540 forward per variant
   int rank = 0, world = 1;             // this process takes variants k % world == rank
   bool stop_on_variant_error = false;  // false: a failing variant is reported, the rest run
   // Tests: stop each variant's training after this global step, as if the process were killed
@@ -79,4 +80,4 @@ nlohmann::json run_training_sweep(const TrainingSweepOptions& opts, std::ostream
 // how far one is); returns the document written.
 nlohmann::json write_training_sweep_table(const TrainingSweepOptions& opts);
 
-}  // namespace defom::train
+}  // namespace defom::run

@@ -12,14 +12,15 @@
 #include <vector>
 
 #include "data/datasets_test_util.h"
-#include "eval/sweep.h"
 #include "io/config.h"
 #include "models/fill.h"
 #include "models/weights.h"
+#include "run/eval_sweep.h"
 
 namespace fs = std::filesystem;
 using defom::data::testing::TempTree;
 using namespace defom::eval;
+using namespace defom::run;
 
 namespace {
 
@@ -109,18 +110,18 @@ TEST(Sweep, TwoVariantsTableColumnsAndParameterCounts) {
   t.text("variants/cfe.yaml", kCfe);
   t.text("variants/README.md", "not a config");
 
-  SweepOptions o;
+  EvalSweepOptions o;
   o.config_dir = t.path("variants");
   o.overrides = {"data.datasets_root=" + t.root()};
   o.fill_deterministic = true;
-  o.time_forward = true;
-  o.time_h = 40;  // the CLI times 540x960; small here to stay fast
-  o.time_w = 64;
+  o.timing.enabled = true;
+  o.timing.h = 40;  // the CLI times 540x960; small here to stay fast
+  o.timing.w = 64;
   o.json_out = t.path("out/sweep.json");
   o.table_out = t.path("out/table.md");
   std::ostringstream log;
   o.evaluate.log = &log;
-  const auto doc = run_sweep(o, log);
+  const auto doc = run_eval_sweep(o, log);
   EXPECT_EQ(doc["failed"].get<int>(), 0) << log.str();
   ASSERT_EQ(doc["variants"].size(), 2u);
 
@@ -188,12 +189,12 @@ TEST(Sweep, CheckpointsPerVariantAndMissingOnes) {
   fs::create_directories(t.path("ckpts"));
   defom::models::save_checkpoint(model, t.path("ckpts/baseline.pth"));
 
-  SweepOptions o;
+  EvalSweepOptions o;
   o.config_dir = t.path("variants");
   o.overrides = {"data.datasets_root=" + t.root()};
   o.ckpt_dir = t.path("ckpts");
   std::ostringstream log;
-  const auto doc = run_sweep(o, log);
+  const auto doc = run_eval_sweep(o, log);
   EXPECT_EQ(doc["failed"].get<int>(), 1);
   ASSERT_EQ(doc["variants"].size(), 2u);
   EXPECT_EQ(doc["variants"][0]["checkpoint"], t.path("ckpts/baseline.pth"));
@@ -206,21 +207,21 @@ TEST(Sweep, CheckpointsPerVariantAndMissingOnes) {
   EXPECT_EQ(missing_row[5], "n/a");
   EXPECT_EQ(missing_row.back(), "n/a");
 
-  SweepOptions f = o;
+  EvalSweepOptions f = o;
   f.ckpt_dir.clear();
   f.fill_deterministic = true;
   fs::remove(t.path("variants/missing.yaml"));
-  const auto filled = run_sweep(f, log);
+  const auto filled = run_eval_sweep(f, log);
   EXPECT_DOUBLE_EQ(filled["variants"][0]["datasets"]["kitti15"]["epe"].get<double>(),
                    doc["variants"][0]["datasets"]["kitti15"]["epe"].get<double>());
 
   // Neither or both weight sources: refused.
-  SweepOptions none = o;
+  EvalSweepOptions none = o;
   none.ckpt_dir.clear();
-  EXPECT_THROW(run_sweep(none, log), std::invalid_argument);
-  SweepOptions both = o;
+  EXPECT_THROW(run_eval_sweep(none, log), std::invalid_argument);
+  EvalSweepOptions both = o;
   both.fill_deterministic = true;
-  EXPECT_THROW(run_sweep(both, log), std::invalid_argument);
+  EXPECT_THROW(run_eval_sweep(both, log), std::invalid_argument);
 }
 
 TEST(Sweep, RepositoryAblationConfigsLoad) {

@@ -8,10 +8,10 @@
 #include <random>
 #include <vector>
 
-#include "data/synth.h"
+#include "synth/synth.h"
 #include "util/splitmix64.h"
 
-namespace defom::data::synth_detail {
+namespace defom::synth::detail {
 
 using util::splitmix64;
 
@@ -134,4 +134,4 @@ void photometric_jitter(Rng& rng, cv::Mat& img);
 // The "final pass": the same mild blur of both views, and sensor noise.
 void final_pass(Rng& rng, cv::Mat& left, cv::Mat& right);
 
-}  // namespace defom::data::synth_detail
+}  // namespace defom::synth::detail

@@ -1,5 +1,5 @@
 // Synthetic stereo scenes with exact ground truth in the Scene Flow layout (synth.h).
-#include "data/synth.h"
+#include "synth/synth.h"
 
 #include <algorithm>
 #include <atomic>
@@ -20,14 +20,14 @@
 #include <stdexcept>
 #include <thread>
 
-#include "data/synth_internal.h"
 #include "io/formats.h"
+#include "synth/synth_internal.h"
 #include "util/atomic_file.h"
 #include "util/clock.h"
 
-namespace defom::data {
+namespace defom::synth {
 
-using namespace synth_detail;
+using namespace detail;
 
 namespace {
 
@@ -318,51 +318,83 @@ std::string synthetic_output_difference(const SynthOptions& opts) {
   return "";
 }
 
-SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress) {
-  const double t0 = util::monotonic_seconds();
-  if (opts.out.empty()) throw std::invalid_argument("synth: no output folder given");
-  const SynthCounts counts = synthetic_counts(opts);
-  const std::vector<SynthPair> pairs = synthetic_layout(opts);
+namespace {
+
+// The list layout's files: pair i's split and its index there (generation order).
+struct ListLayout {
+  std::size_t n_train = 0;
+  std::string path(std::size_t i, const char* what, const char* ext) const {
+    char k[16];
+    std::snprintf(k, sizeof k, "%06zu", i < n_train ? i : i - n_train);
+    return std::string(i < n_train ? "train/" : "test/") + what + "/" + k + ext;
+  }
+};
+
+// Refuses to write into a folder that already holds a set unless --overwrite is given and the
+// set is defom_synth's (its marker is there); then removes the earlier set.
+void clear_earlier_output(const SynthOptions& opts, bool list) {
   const fs::path out(opts.out);
   const fs::path marker = marker_path(opts.out);
-  if (opts.layout != "sceneflow" && opts.layout != "list")
-    throw std::invalid_argument("synth: unknown layout '" + opts.layout +
-                                "' (expected sceneflow or list)");
-  const bool list = opts.layout == "list";
   const std::vector<std::string> subs =
       list ? std::vector<std::string>{"train", "test", "train.txt", "test.txt", "rig"}
            : std::vector<std::string>{"FlyingThings3D", "Monkaa", "Driving", "rig"};
   std::error_code ec;
   bool existing = false;
   for (const std::string& sub : subs) existing = existing || fs::exists(out / sub, ec);
-  if (existing) {
-    if (!opts.overwrite) {
-      throw std::runtime_error("synth: " + opts.out + " already holds a " +
-                               (list ? "list layout" : "Scene Flow tree") +
-                               "; pass --overwrite to replace an earlier defom_synth output");
-    }
-    if (!fs::is_regular_file(marker, ec)) {
-      throw std::runtime_error("synth: refusing to overwrite " + opts.out + ": no " +
-                               marker.string() + " (not written by defom_synth)");
-    }
-    for (const std::string& sub : subs) {
-      fs::remove_all(out / sub, ec);
-      if (ec) throw std::runtime_error("synth: cannot remove " + (out / sub).string());
-    }
+  if (!existing) return;
+  if (!opts.overwrite) {
+    throw std::runtime_error("synth: " + opts.out + " already holds a " +
+                             (list ? "list layout" : "Scene Flow tree") +
+                             "; pass --overwrite to replace an earlier defom_synth output");
   }
-  util::write_file_atomic(marker.string(), marker_json(opts, counts, false).dump(2) + "\n");
-
-  const std::vector<cv::Mat> photos = load_synthetic_textures(opts.texture_dir, opts.threads);
-  if (progress) {
-    *progress << "synth: " << pairs.size() << " pairs of " << opts.height << "x" << opts.width
-              << " (" << counts.things_train << " FlyingThings3D TRAIN, " << counts.monkaa
-              << " Monkaa, " << counts.driving << " Driving, " << counts.things_test
-              << " FlyingThings3D TEST), "
-              << (photos.empty() ? std::string("procedural textures only")
-                                 : std::to_string(photos.size()) + " photographs as textures")
-              << " -> " << opts.out << std::endl;
+  if (!fs::is_regular_file(marker, ec)) {
+    throw std::runtime_error("synth: refusing to overwrite " + opts.out + ": no " +
+                             marker.string() + " (not written by defom_synth)");
   }
+  for (const std::string& sub : subs) {
+    fs::remove_all(out / sub, ec);
+    if (ec) throw std::runtime_error("synth: cannot remove " + (out / sub).string());
+  }
+}
 
+void write_rgb(const std::string& path, const cv::Mat& image) {
+  cv::Mat u8;
+  image.convertTo(u8, CV_8U);
+  io::write_image_rgb(path, u8);
+}
+
+// One rendered pair's files. The list layout has one pass: the final one (what defom_eval's
+// things evaluates) unless it is off; the Scene Flow tree has both passes and both disparities.
+void write_pair(const SynthOptions& opts, const SynthPair& p, std::size_t i, const ListLayout* list,
+                SynthScene& s) {
+  const std::string root = opts.out + "/";
+  const auto to_final_pass = [&] {
+    Rng frng(scene_seed(opts.seed, p.part, p.index, 2));
+    final_pass(frng, s.left, s.right);
+  };
+  if (list) {
+    if (opts.final_pass) to_final_pass();
+    write_rgb(root + list->path(i, "left", ".png"), s.left);
+    write_rgb(root + list->path(i, "right", ".png"), s.right);
+    io::write_pfm(root + list->path(i, "disparity", ".pfm"), s.disp_left);
+    return;
+  }
+  write_rgb(root + p.image("clean", "left"), s.left);
+  write_rgb(root + p.image("clean", "right"), s.right);
+  io::write_pfm(root + p.disparity("left"), s.disp_left);
+  io::write_pfm(root + p.disparity("right"), s.disp_right);
+  if (opts.final_pass) {
+    to_final_pass();
+    write_rgb(root + p.image("final", "left"), s.left);
+    write_rgb(root + p.image("final", "right"), s.right);
+  }
+}
+
+// Renders and writes every pair on `threads` threads (the first error stops them all and is
+// rethrown naming the pair); returns the disparity range of all pairs.
+std::pair<float, float> render_pairs(const SynthOptions& opts, const std::vector<SynthPair>& pairs,
+                                     const std::vector<cv::Mat>& photos, const ListLayout* list,
+                                     std::ostream* progress, double t0) {
   const int threads =
       std::max(1, std::min(resolve_threads(opts.threads), static_cast<int>(pairs.size())));
   std::atomic<std::size_t> next{0}, done{0};
@@ -372,16 +404,6 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   float dmin = std::numeric_limits<float>::infinity();
   float dmax = -std::numeric_limits<float>::infinity();
   const std::size_t step = std::max<std::size_t>(1, pairs.size() / 20);
-  const std::string root = out.string();
-  // The list layout: pair i's split and its index there (generation order).
-  const std::size_t n_train =
-      static_cast<std::size_t>(counts.things_train + counts.monkaa + counts.driving);
-  auto list_path = [&](std::size_t i, const char* what, const char* ext) {
-    char k[16];
-    std::snprintf(k, sizeof k, "%06zu", i < n_train ? i : i - n_train);
-    return std::string(i < n_train ? "train/" : "test/") + what + "/" + k + ext;
-  };
-
   auto work = [&]() {
     float lmin = std::numeric_limits<float>::infinity();
     float lmax = -std::numeric_limits<float>::infinity();
@@ -397,39 +419,7 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
           lmin = std::min(lmin, static_cast<float>(lo));
           lmax = std::max(lmax, static_cast<float>(hi));
         }
-        cv::Mat u8;
-        if (list) {
-          // One pass: the final one (what defom_eval's things evaluates) unless it is off.
-          if (opts.final_pass) {
-            Rng frng(scene_seed(opts.seed, p.part, p.index, 2));
-            final_pass(frng, s.left, s.right);
-          }
-          s.left.convertTo(u8, CV_8U);
-          io::write_image_rgb(root + "/" + list_path(i, "left", ".png"), u8);
-          s.right.convertTo(u8, CV_8U);
-          io::write_image_rgb(root + "/" + list_path(i, "right", ".png"), u8);
-          io::write_pfm(root + "/" + list_path(i, "disparity", ".pfm"), s.disp_left);
-          const std::size_t k = done.fetch_add(1) + 1;
-          if (progress && (k % step == 0 || k == pairs.size())) {
-            std::lock_guard<std::mutex> lock(mu);
-            *progress << "synth: " << k << "/" << pairs.size() << " pairs" << std::endl;
-          }
-          continue;
-        }
-        s.left.convertTo(u8, CV_8U);
-        io::write_image_rgb(root + "/" + p.image("clean", "left"), u8);
-        s.right.convertTo(u8, CV_8U);
-        io::write_image_rgb(root + "/" + p.image("clean", "right"), u8);
-        io::write_pfm(root + "/" + p.disparity("left"), s.disp_left);
-        io::write_pfm(root + "/" + p.disparity("right"), s.disp_right);
-        if (opts.final_pass) {
-          Rng frng(scene_seed(opts.seed, p.part, p.index, 2));
-          final_pass(frng, s.left, s.right);
-          s.left.convertTo(u8, CV_8U);
-          io::write_image_rgb(root + "/" + p.image("final", "left"), u8);
-          s.right.convertTo(u8, CV_8U);
-          io::write_image_rgb(root + "/" + p.image("final", "right"), u8);
-        }
+        write_pair(opts, p, i, list, s);
       } catch (const std::exception& e) {
         std::lock_guard<std::mutex> lock(mu);
         if (!error) {
@@ -458,13 +448,46 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   work();
   for (std::thread& t : pool) t.join();
   if (error) std::rethrow_exception(error);
+  return {dmin, dmax};
+}
+
+}  // namespace
+
+SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress) {
+  const double t0 = util::monotonic_seconds();
+  if (opts.out.empty()) throw std::invalid_argument("synth: no output folder given");
+  const SynthCounts counts = synthetic_counts(opts);
+  const std::vector<SynthPair> pairs = synthetic_layout(opts);
+  const fs::path out(opts.out);
+  const fs::path marker = marker_path(opts.out);
+  if (opts.layout != "sceneflow" && opts.layout != "list")
+    throw std::invalid_argument("synth: unknown layout '" + opts.layout +
+                                "' (expected sceneflow or list)");
+  const bool list = opts.layout == "list";
+  clear_earlier_output(opts, list);
+  util::write_file_atomic(marker.string(), marker_json(opts, counts, false).dump(2) + "\n");
+
+  const std::vector<cv::Mat> photos = load_synthetic_textures(opts.texture_dir, opts.threads);
+  if (progress) {
+    *progress << "synth: " << pairs.size() << " pairs of " << opts.height << "x" << opts.width
+              << " (" << counts.things_train << " FlyingThings3D TRAIN, " << counts.monkaa
+              << " Monkaa, " << counts.driving << " Driving, " << counts.things_test
+              << " FlyingThings3D TEST), "
+              << (photos.empty() ? std::string("procedural textures only")
+                                 : std::to_string(photos.size()) + " photographs as textures")
+              << " -> " << opts.out << std::endl;
+  }
+  ListLayout layout;
+  layout.n_train = static_cast<std::size_t>(counts.things_train + counts.monkaa + counts.driving);
+  const auto [dmin, dmax] =
+      render_pairs(opts, pairs, photos, list ? &layout : nullptr, progress, t0);
   if (list) {
     // The lists last: an interrupted generation leaves none.
     std::string train, test;
     for (std::size_t i = 0; i < pairs.size(); ++i) {
-      (i < n_train ? train : test) += list_path(i, "left", ".png") + " " +
-                                      list_path(i, "right", ".png") + " " +
-                                      list_path(i, "disparity", ".pfm") + "\n";
+      (i < layout.n_train ? train : test) += layout.path(i, "left", ".png") + " " +
+                                             layout.path(i, "right", ".png") + " " +
+                                             layout.path(i, "disparity", ".pfm") + "\n";
     }
     util::write_file_atomic((out / "train.txt").string(), train);
     util::write_file_atomic((out / "test.txt").string(), test);
@@ -487,4 +510,4 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress)
   return r;
 }
 
-}  // namespace defom::data
+}  // namespace defom::synth

@@ -50,7 +50,7 @@
 #include <string>
 #include <vector>
 
-namespace defom::data {
+namespace defom::synth {
 
 // The photographs Debian's opencv-doc ships (loaded once: *.jpg, *.jpeg, *.png, sorted by name).
 inline constexpr const char* kSynthTextureDir = "/usr/share/doc/opencv-doc/examples/data";
@@ -190,4 +190,4 @@ SynthReport generate_synthetic(const SynthOptions& opts, std::ostream* progress 
 // for invalid options.
 std::string synthetic_output_difference(const SynthOptions& opts);
 
-}  // namespace defom::data
+}  // namespace defom::synth

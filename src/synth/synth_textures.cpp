@@ -19,9 +19,9 @@
 #include <stdexcept>
 #include <thread>
 
-#include "data/synth_internal.h"
+#include "synth/synth_internal.h"
 
-namespace defom::data::synth_detail {
+namespace defom::synth::detail {
 
 void clamp255(cv::Mat& m) {
   cv::max(m, cv::Scalar::all(0.0), m);
@@ -185,4 +185,4 @@ cv::Mat make_texture(Rng& rng, const std::vector<cv::Mat>& photos, int h, int w)
   return tex;
 }
 
-}  // namespace defom::data::synth_detail
+}  // namespace defom::synth::detail

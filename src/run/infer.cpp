@@ -1,4 +1,4 @@
-#include "infer/infer.h"
+#include "run/infer.h"
 
 #include <algorithm>
 #include <chrono>
@@ -21,7 +21,7 @@
 #include "util/clock.h"
 #include "viz/visualize.h"
 
-namespace defom::infer {
+namespace defom::run {
 
 namespace fs = std::filesystem;
 
@@ -139,7 +139,7 @@ void write_rectified_json(const std::string& path, const geom::RectifiedIntrinsi
 
 }  // namespace
 
-std::vector<InferResult> run_inference(const Predictor& predictor,
+std::vector<InferResult> run_inference(const infer::Predictor& predictor,
                                        const std::vector<StereoPair>& pairs,
                                        const InferOptions& opts, std::ostream& log) {
   check_options(opts);
@@ -307,4 +307,4 @@ std::vector<InferResult> run_inference(const Predictor& predictor,
   return results;
 }
 
-}  // namespace defom::infer
+}  // namespace defom::run

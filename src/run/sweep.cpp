@@ -1,4 +1,4 @@
-#include "train/experiments.h"
+#include "run/sweep.h"
 
 #include <algorithm>
 #include <cctype>
@@ -10,15 +10,14 @@
 #include <sstream>
 #include <stdexcept>
 
-#include "eval/eval_cli.h"
-#include "eval/sweep.h"
 #include "infer/predictor.h"
+#include "run/variants.h"
 #include "train/trainer.h"
 #include "util/atomic_file.h"
 #include "util/clock.h"
 #include "util/strings.h"
 
-namespace defom::train {
+namespace defom::run {
 
 namespace fs = std::filesystem;
 
@@ -125,7 +124,7 @@ void check_same_experiment(const TrainingSweepOptions& opts, const Variant& v) {
 
 // Trains (or resumes) the variant to its budget; returns false when stopped early (stop_after).
 bool train_variant(const TrainingSweepOptions& opts, const Variant& v, std::ostream& log) {
-  TrainerOptions topts;
+  train::TrainerOptions topts;
   topts.log = &log;
   topts.stop_after = opts.stop_after;
   const auto run_dir = fs::path(v.config.train.checkpoint_dir) / v.config.train.name;
@@ -140,7 +139,7 @@ bool train_variant(const TrainingSweepOptions& opts, const Variant& v, std::ostr
   const double t0 = util::monotonic_seconds();
   int64_t reached = 0;
   {
-    Trainer trainer(v.config, topts);
+    train::Trainer trainer(v.config, topts);
     reached = trainer.run();
   }
   const double secs = util::monotonic_seconds() - t0;
@@ -154,19 +153,14 @@ bool train_variant(const TrainingSweepOptions& opts, const Variant& v, std::ostr
   return reached >= v.config.train.num_steps;
 }
 
-nlohmann::json evaluate_variant(const TrainingSweepOptions& opts, const Variant& v,
+// The trained variant's final weights, scored as defom_eval --sweep scores a variant.
+nlohmann::json evaluate_trained(const TrainingSweepOptions& opts, const Variant& v,
                                 std::ostream& log) {
   const Config& cfg = v.config;
   infer::PredictorOptions popts;
   popts.ckpt =
       (fs::path(cfg.train.checkpoint_dir) / cfg.train.name / (cfg.train.name + ".pth")).string();
-  infer::Predictor predictor(cfg, popts);
-  eval::EvalRunOptions ropts;
-  ropts.evaluate = opts.evaluate;
-  ropts.time_forward = opts.time_forward;
-  auto doc = eval::run_evaluation(predictor, cfg, ropts, log);
-  doc["checkpoint"] = popts.ckpt;
-  return doc;
+  return evaluate_variant(cfg, popts, opts.evaluate, opts.timing, log);
 }
 
 // This variant's entry of the table: its result, or what is known while it is pending.
@@ -187,6 +181,67 @@ nlohmann::json grid_json(const Variant& v) {
   nlohmann::json g = nlohmann::json::object();
   for (const auto& [k, val] : v.grid) g[k] = val;
   return g;
+}
+
+// Keys given twice, in both --set and --grid, or owned by the sweep are refused.
+void check_sweep_keys(const TrainingSweepOptions& opts) {
+  std::set<std::string> set_keys;
+  for (const auto& o : opts.overrides) set_keys.insert(key_of(o.assignment));
+  std::set<std::string> grid_keys;
+  for (const auto& a : opts.grid) {
+    if (!grid_keys.insert(a.key).second)
+      throw std::invalid_argument("sweep: --grid " + a.key + " given twice");
+    if (set_keys.count(a.key))
+      throw std::invalid_argument("sweep: " + a.key + " is both --set and --grid");
+  }
+  for (const auto& k : kOwnedKeys) {
+    if (set_keys.count(k) || grid_keys.count(k)) {
+      throw std::invalid_argument("sweep: " + k +
+                                  " is set by the sweep (every variant trains into "
+                                  "<out>/checkpoints/<variant>): leave it out of --set/--grid");
+    }
+  }
+}
+
+// The grid's points as value indices per axis, the first axis varying slowest.
+std::vector<std::vector<size_t>> grid_points(const std::vector<GridAxis>& grid) {
+  std::vector<std::vector<size_t>> points = {{}};
+  for (const auto& a : grid) {
+    std::vector<std::vector<size_t>> next;
+    for (const auto& p : points) {
+      for (size_t i = 0; i < a.values.size(); ++i) {
+        auto q = p;
+        q.push_back(i);
+        next.push_back(q);
+      }
+    }
+    points = next;
+  }
+  return points;
+}
+
+// A variant's configuration: its own file first, then the shared ones (a budget or data file
+// applies to every variant alike; a variant file that includes a recipe would otherwise reset
+// it), the overrides and grid values; its name and folders under <out>; validated.
+Config variant_config(const TrainingSweepOptions& opts, const std::string& name,
+                      const std::string& file, const std::vector<ConfigOverride>& overrides) {
+  std::vector<std::string> layers;
+  if (!file.empty()) layers.push_back(file);
+  layers.insert(layers.end(), opts.base_configs.begin(), opts.base_configs.end());
+  Config cfg;
+  try {
+    cfg = load_config(layers, overrides);
+  } catch (const std::exception& e) {
+    throw ConfigError("sweep: variant " + name + ": " + e.what());
+  }
+  cfg.train.name = name;
+  cfg.train.checkpoint_dir = (fs::path(opts.out) / "checkpoints").string();
+  cfg.train.log_dir = (fs::path(opts.out) / "runs").string();
+  // A sweep's budgets are short: keep a resume point at least every tenth of the run.
+  cfg.train.save_latest_ckpt_freq =
+      std::max(1, std::min(cfg.train.save_latest_ckpt_freq, cfg.train.num_steps / 10));
+  validate(cfg);
+  return cfg;
 }
 
 }  // namespace
@@ -232,44 +287,17 @@ std::vector<Variant> list_variants(const TrainingSweepOptions& opts) {
   }
   std::vector<std::string> files;
   if (!opts.config_dir.empty()) {
-    files = eval::list_variant_configs(opts.config_dir);
+    files = list_variant_configs(opts.config_dir);
   } else if (opts.base_configs.empty() && opts.grid.empty()) {
     throw std::invalid_argument(
         "sweep: nothing to sweep: give --configs DIR and/or --grid KEY=V1,V2");
   } else {
     files = {""};  // the base configuration alone, varied by the grid
   }
-  std::set<std::string> set_keys;
-  for (const auto& o : opts.overrides) set_keys.insert(key_of(o));
-  std::set<std::string> grid_keys;
-  std::map<std::string, int> last_part_count;
-  for (const auto& a : opts.grid) {
-    if (!grid_keys.insert(a.key).second)
-      throw std::invalid_argument("sweep: --grid " + a.key + " given twice");
-    if (set_keys.count(a.key))
-      throw std::invalid_argument("sweep: " + a.key + " is both --set and --grid");
-    ++last_part_count[a.key.substr(a.key.rfind('.') + 1)];
-  }
-  for (const auto& k : kOwnedKeys) {
-    if (set_keys.count(k) || grid_keys.count(k)) {
-      throw std::invalid_argument("sweep: " + k +
-                                  " is set by the sweep (every variant trains into "
-                                  "<out>/checkpoints/<variant>): leave it out of --set/--grid");
-    }
-  }
-  // The grid's points, the first axis varying slowest.
-  std::vector<std::vector<size_t>> points = {{}};
-  for (const auto& a : opts.grid) {
-    std::vector<std::vector<size_t>> next;
-    for (const auto& p : points) {
-      for (size_t i = 0; i < a.values.size(); ++i) {
-        auto q = p;
-        q.push_back(i);
-        next.push_back(q);
-      }
-    }
-    points = next;
-  }
+  check_sweep_keys(opts);
+  std::map<std::string, int> last_part_count;  // grid keys sharing their last part get named whole
+  for (const auto& a : opts.grid) ++last_part_count[a.key.substr(a.key.rfind('.') + 1)];
+  const auto points = grid_points(opts.grid);
   std::vector<Variant> out;
   std::set<std::string> names;
   for (const auto& file : files) {
@@ -280,7 +308,7 @@ std::vector<Variant> list_variants(const TrainingSweepOptions& opts) {
       v.name = !file.empty()                ? fs::path(file).stem().string()
                : !opts.base_configs.empty() ? fs::path(opts.base_configs.back()).stem().string()
                                             : "base";
-      std::vector<std::string> overrides = opts.overrides;
+      std::vector<ConfigOverride> overrides = opts.overrides;
       for (size_t i = 0; i < p.size(); ++i) {
         const auto& a = opts.grid[i];
         v.grid.emplace_back(a.key, a.values[p[i]]);
@@ -289,23 +317,7 @@ std::vector<Variant> list_variants(const TrainingSweepOptions& opts) {
         v.name +=
             "+" + name_part((last_part_count[last] > 1 ? a.key : last) + "=" + a.values[p[i]]);
       }
-      // The variant's own file first, then the shared ones: a budget or data file applies to
-      // every variant alike (a variant file that includes a recipe would otherwise reset it).
-      std::vector<std::string> layers;
-      if (!file.empty()) layers.push_back(file);
-      layers.insert(layers.end(), opts.base_configs.begin(), opts.base_configs.end());
-      try {
-        v.config = load_config(layers, overrides);
-      } catch (const std::exception& e) {
-        throw ConfigError("sweep: variant " + v.name + ": " + e.what());
-      }
-      v.config.train.name = v.name;
-      v.config.train.checkpoint_dir = (fs::path(opts.out) / "checkpoints").string();
-      v.config.train.log_dir = (fs::path(opts.out) / "runs").string();
-      // A sweep's budgets are short: keep a resume point at least every tenth of the run.
-      v.config.train.save_latest_ckpt_freq = std::max(
-          1, std::min(v.config.train.save_latest_ckpt_freq, v.config.train.num_steps / 10));
-      validate(v.config);
+      v.config = variant_config(opts, v.name, file, overrides);
       if (!names.insert(v.name).second)
         throw std::invalid_argument("sweep: two variants are both named " + v.name);
       out.push_back(std::move(v));
@@ -333,7 +345,7 @@ nlohmann::json write_table(const TrainingSweepOptions& opts, const std::vector<V
                         {"out", opts.out},
                         {"variants", rows},
                         {"pending", pending},
-                        {"table", eval::sweep_table(rows)}};
+                        {"table", sweep_table(rows)}};
   fs::create_directories(opts.out);
   util::write_file_atomic((fs::path(opts.out) / "sweep.json").string(), out.dump(2) + "\n");
   util::write_file_atomic((fs::path(opts.out) / "sweep.md").string(),
@@ -382,7 +394,7 @@ nlohmann::json run_training_sweep(const TrainingSweepOptions& opts, std::ostream
         interrupted = true;
         continue;
       }
-      doc = evaluate_variant(opts, v, log);
+      doc = evaluate_trained(opts, v, log);
       if (fs::exists(timing_path(opts, v))) doc["train"] = read_json(timing_path(opts, v));
     } catch (const std::exception& e) {
       if (opts.stop_on_variant_error) throw;
@@ -409,4 +421,4 @@ nlohmann::json run_training_sweep(const TrainingSweepOptions& opts, std::ostream
   return out;
 }
 
-}  // namespace defom::train
+}  // namespace defom::run

@@ -1,4 +1,4 @@
-// defom_synth --rig (data/synth.h write_synthetic_rig): the TEST pairs as the raw images of a
+// defom_synth --rig (synth/synth.h write_synthetic_rig): the TEST pairs as the raw images of a
 // calibrated camera. Rectifying them with their rig.yml (what defom_infer --calib does) gives the
 // rendered pairs back, and the depth files are fx * B / d of the rectified ground truth.
 #include <gtest/gtest.h>
@@ -7,17 +7,17 @@
 #include <filesystem>
 #include <opencv2/imgproc.hpp>
 
-#include "data/synth.h"
-#include "datasets_test_util.h"
+#include "data/datasets_test_util.h"
 #include "geometry/calib.h"
 #include "geometry/rectify.h"
 #include "io/formats.h"
+#include "synth/synth.h"
 #include "synth_util.h"
 
-namespace defom::data {
+namespace defom::synth {
 namespace {
 
-using testing::TempTree;
+using data::testing::TempTree;
 
 // Mean absolute difference over the pixels where `mask` is set (CV_8U), all channels.
 double mean_abs_diff(const cv::Mat& a, const cv::Mat& b, const cv::Mat& mask) {
@@ -95,4 +95,4 @@ TEST(SynthRig, RawPairsRectifyBackToTheRenderedPairs) {
   }
 }
 
-}  // namespace defom::data
+}  // namespace defom::synth

@@ -5,13 +5,13 @@
 #include <ostream>
 #include <string>
 
-#include "data/synth.h"
+#include "synth/synth.h"
 #include "geometry/calib.h"
 #include "geometry/depth.h"
 #include "geometry/rectify.h"
 #include "io/formats.h"
 
-namespace defom::data {
+namespace defom::synth {
 
 std::size_t write_synthetic_rig(const SynthOptions& opts, std::ostream* progress) {
   const bool list = opts.layout == "list";
@@ -63,4 +63,4 @@ std::size_t write_synthetic_rig(const SynthOptions& opts, std::ostream* progress
   return files;
 }
 
-}  // namespace defom::data
+}  // namespace defom::synth

@@ -1,4 +1,4 @@
-// The synthetic Scene Flow generator (data/synth.h): layout read by the Scene Flow readers,
+// The synthetic Scene Flow generator (synth/synth.h): layout read by the Scene Flow readers,
 // exact ground truth (left-right consistency and image correspondence), disparity range,
 // determinism, photometric/final-pass differences, overwrite protection, option checks.
 #include <gtest/gtest.h>
@@ -15,15 +15,16 @@
 #include <sstream>
 
 #include "data/datasets.h"
-#include "data/synth.h"
-#include "datasets_test_util.h"
+#include "data/datasets_test_util.h"
 #include "io/formats.h"
+#include "synth/synth.h"
 
-namespace defom::data {
+namespace defom::synth {
 namespace {
 
 namespace fs = std::filesystem;
-using testing::TempTree;
+using data::testing::TempTree;
+using namespace data;  // the set is read back with the data readers
 
 SynthOptions tiny(const std::string& out) {
   SynthOptions o;
@@ -548,4 +549,4 @@ TEST(Synth, OverwriteOnlyAnEarlierSyntheticTree) {
 }
 
 }  // namespace
-}  // namespace defom::data
+}  // namespace defom::synth

@@ -16,16 +16,17 @@
 #include <vector>
 
 #include "data/datasets_test_util.h"
-#include "eval/eval_cli.h"
 #include "eval/submission.h"
 #include "infer/predictor_test_util.h"
 #include "io/formats.h"
+#include "run/eval.h"
 
 namespace fs = std::filesystem;
 using defom::Config;
 using defom::ModelConfig;
 using defom::data::testing::TempTree;
 using namespace defom::eval;
+using namespace defom::run;
 namespace infer = defom::infer;
 
 namespace {
@@ -493,9 +494,9 @@ TEST_F(EvalTrees, SubmissionsReadBack) {
 
 TEST_F(EvalTrees, TimesASyntheticForward) {
   EvalRunOptions ro;
-  ro.time_forward = true;
-  ro.time_h = 40;  // the CLI uses 540x960; small here to stay fast
-  ro.time_w = 70;
+  ro.timing.enabled = true;
+  ro.timing.h = 40;  // the CLI uses 540x960; small here to stay fast
+  ro.timing.w = 70;
   std::ostringstream log;
   const auto doc = run_evaluation(*predictor_, config(), ro, log);
   ASSERT_TRUE(doc.contains("time_960x540_s"));

@@ -12,12 +12,13 @@
 
 #include "geometry/calib.h"
 #include "geometry/depth.h"
-#include "infer/infer.h"
 #include "infer/predictor_test_util.h"
 #include "io/formats.h"
+#include "run/infer.h"
 #include "test_util.h"
 
 namespace infer = defom::infer;
+namespace run = defom::run;
 using defom::testing::slurp;
 using defom::testing::TempDir;
 
@@ -50,7 +51,7 @@ class InferGeometry : public ::testing::Test {
 }  // namespace
 
 TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
-  infer::InferOptions o;
+  run::InferOptions o;
   o.out = dir_.file("out/d.pfm");
   o.depth = {dir_.file("out/z.pfm"), dir_.file("out/z.png")};
   o.cloud = dir_.file("out/c.ply");
@@ -61,8 +62,8 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
   o.camera.max_depth = 2.0;  // cuts part of the depths (d > 2.8 px kept): checked below
   o.save_rectified = dir_.file("rect");
   std::ostringstream log;
-  const auto pairs = infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
-  const auto res = infer::run_inference(*predictor_, pairs, o, log);
+  const auto pairs = run::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
+  const auto res = run::run_inference(*predictor_, pairs, o, log);
   ASSERT_EQ(res.size(), 1u);
   const cv::Mat d = defom::io::read_pfm(o.out), z = defom::io::read_pfm(o.depth[0]);
   const cv::Mat mm = defom::io::read_disparity_png16(o.depth[1], 1.0);
@@ -106,12 +107,12 @@ TEST_F(InferGeometry, DepthCloudAndConfidenceAgreeWithTheDisparity) {
 }
 
 TEST_F(InferGeometry, SequenceWritesOneOutputPerFrameWithEta) {
-  infer::InferOptions o;
+  run::InferOptions o;
   o.out = dir_.file("seq");
   o.camera.calib = dir_.file("calib.txt");
   o.depth = {dir_.file("seq/depth.pfm")};
   std::ostringstream log;
-  infer::run_inference(*predictor_, infer::expand_pairs(dir_.file("L"), dir_.file("R")), o, log);
+  run::run_inference(*predictor_, run::expand_pairs(dir_.file("L"), dir_.file("R")), o, log);
   for (const char* f : {"f0_depth.pfm", "f1_depth.pfm", "f0_disp.pfm", "f1_disp.pfm"})
     EXPECT_TRUE(defom::io::file_exists(dir_.file(std::string("seq/") + f))) << f;
   EXPECT_NE(log.str().find("ETA"), std::string::npos);
@@ -128,14 +129,14 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
      << (cv::Mat_<double>(1, 5) << -0.1, 0.01, 0, 0, 0) << "R" << R << "T"
      << (cv::Mat_<double>(3, 1) << -0.1, 0.001, 0);
   fs.release();
-  infer::InferOptions o;
+  run::InferOptions o;
   o.out = dir_.file("raw/d.pfm");
   o.camera.calib = dir_.file("rig.yml");
   o.depth = {dir_.file("raw/z.pfm")};
   o.raw_frame = true;
   std::ostringstream log;
-  infer::run_inference(*predictor_,
-                       infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")), o, log);
+  run::run_inference(*predictor_, run::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")),
+                     o, log);
   EXPECT_NE(log.str().find("plumb_bob model, rectified with OpenCV"), std::string::npos)
       << log.str();
   const cv::Mat raw = defom::io::read_pfm(dir_.file("raw/z_raw.pfm"));
@@ -147,8 +148,8 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
   o.camera.calib = dir_.file("calib_big.txt");
   o.raw_frame = false;
   try {
-    infer::run_inference(*predictor_,
-                         infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")), o, log);
+    run::run_inference(*predictor_, run::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png")),
+                       o, log);
     FAIL() << "no error";
   } catch (const defom::geom::CalibError& e) {
     EXPECT_NE(std::string(e.what()).find("calib_big.txt: key 'width/height'"), std::string::npos)
@@ -157,25 +158,25 @@ TEST_F(InferGeometry, RawCalibrationRectifiesAndMapsDepthBack) {
 }
 
 TEST_F(InferGeometry, OptionErrors) {
-  const auto pairs = infer::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
+  const auto pairs = run::expand_pairs(dir_.file("L/f0.png"), dir_.file("R/f0.png"));
   std::ostringstream log;
-  auto err = [&](infer::InferOptions o) {
+  auto err = [&](run::InferOptions o) {
     o.out = dir_.file("e/d.pfm");
     try {
-      infer::run_inference(*predictor_, pairs, o, log);
+      run::run_inference(*predictor_, pairs, o, log);
     } catch (const std::invalid_argument& e) {
       return std::string(e.what());
     }
     return std::string("no error");
   };
-  infer::InferOptions a;
+  run::InferOptions a;
   a.depth = {dir_.file("z.pfm")};
   EXPECT_NE(err(a).find("need --calib"), std::string::npos);
-  infer::InferOptions b;
+  run::InferOptions b;
   b.camera.calib = dir_.file("calib.txt");
   b.depth = {dir_.file("z.tif")};
   EXPECT_NE(err(b).find("expected a .pfm or .png"), std::string::npos);
-  infer::InferOptions c;
+  run::InferOptions c;
   c.camera.calib = dir_.file("calib.txt");
   c.cloud = dir_.file("c.ply");
   c.camera.min_confidence = 0.5;

@@ -10,7 +10,7 @@
 #include "infer/predictor.h"
 #include "io/config.h"
 
-namespace defom::infer {
+namespace defom::run {
 
 struct StereoPair {
   std::string left, right;
@@ -51,8 +51,8 @@ struct InferResult {
 };
 
 // Runs every pair; prints one progress line per pair to `log`. Returns the outputs written.
-std::vector<InferResult> run_inference(const Predictor& predictor,
+std::vector<InferResult> run_inference(const infer::Predictor& predictor,
                                        const std::vector<StereoPair>& pairs,
                                        const InferOptions& opts, std::ostream& log);
 
-}  // namespace defom::infer
+}  // namespace defom::run

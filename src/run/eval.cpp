@@ -1,4 +1,4 @@
-#include "eval/eval_cli.h"
+#include "run/eval.h"
 
 #include <algorithm>
 #include <iomanip>
@@ -7,7 +7,7 @@
 #include "data/datasets.h"
 #include "util/atomic_file.h"
 
-namespace defom::eval {
+namespace defom::run {
 
 nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg) {
   return {{"encoder", cfg.dinov2_encoder},
@@ -27,13 +27,13 @@ nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& c
   doc["model"] = model_json(predictor, cfg.model);
   doc["datasets"] = nlohmann::json::object();
   doc["dataset_order"] = nlohmann::json::array();  // "datasets" is keyed (sorted) by name
-  std::vector<DatasetSummary> summaries;
+  std::vector<eval::DatasetSummary> summaries;
   std::vector<std::string> conf_names;
-  std::vector<ConfidenceSummary> conf_summaries;
+  std::vector<eval::ConfidenceSummary> conf_summaries;
   const MiddleburyRes res = cfg.eval.middlebury_res;
   for (const auto& name : cfg.eval.datasets) {
     const std::string protocol_name = eval_dataset_name(name, res);
-    auto protocol = protocol_for_dataset(name, cfg.data, res);
+    auto protocol = eval::protocol_for_dataset(name, cfg.data, res);
     auto dataset = data::make_eval_dataset(name, cfg.data, res);
     log << "== " << protocol.display_name << ": " << dataset->size() << " images";
     if (opts.evaluate.limit >= 0 && static_cast<size_t>(opts.evaluate.limit) < dataset->size())
@@ -49,7 +49,7 @@ nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& c
       std::replace(folder.begin(), folder.end(), ':', '_');
       opts_ds.save_dir += "/" + folder;
     }
-    auto result = evaluate_dataset(predictor, *dataset, protocol, opts_ds);
+    auto result = eval::evaluate_dataset(predictor, *dataset, protocol, opts_ds);
     auto summary = result.accumulator.summary();
     if (opts.evaluate.indetail && !summary.regions.empty()) log << summary.detail_line() << "\n";
     auto j = result.accumulator.to_json(true);
@@ -62,19 +62,20 @@ nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& c
     doc["datasets"][protocol_name] = j;
     summaries.push_back(summary);
   }
-  if (opts.time_forward) {
-    log << "timing one forward of a " << opts.time_w << "x" << opts.time_h << " input ("
-        << predictor.iters() << " iterations, " << opts.time_warmup << " warm-up)...\n"
+  if (opts.timing.enabled) {
+    log << "timing one forward of a " << opts.timing.w << "x" << opts.timing.h << " input ("
+        << predictor.iters() << " iterations, " << opts.timing.warmup << " warm-up)...\n"
         << std::flush;
-    const double t = time_synthetic_forward(predictor, opts.time_h, opts.time_w, opts.time_warmup);
+    const double t =
+        eval::time_synthetic_forward(predictor, opts.timing.h, opts.timing.w, opts.timing.warmup);
     doc["time_960x540_s"] = t;
-    doc["time_input"] = {{"width", opts.time_w}, {"height", opts.time_h}};
-    log << std::fixed << std::setprecision(3) << "time for a " << opts.time_w << "x" << opts.time_h
-        << " input: " << t << " s\n";
+    doc["time_input"] = {{"width", opts.timing.w}, {"height", opts.timing.h}};
+    log << std::fixed << std::setprecision(3) << "time for a " << opts.timing.w << "x"
+        << opts.timing.h << " input: " << t << " s\n";
   }
-  auto table = markdown_table(summaries, opts.evaluate.indetail);
+  auto table = eval::markdown_table(summaries, opts.evaluate.indetail);
   if (!conf_summaries.empty()) {
-    const auto ct = confidence_markdown_table(conf_names, conf_summaries);
+    const auto ct = eval::confidence_markdown_table(conf_names, conf_summaries);
     doc["confidence_table"] = ct;
     table += "\n" + ct;
   }
@@ -102,14 +103,14 @@ nlohmann::json run_submission(const infer::Predictor& predictor, const Config& c
         "KITTI 2012 and 2015 submissions both use disp_0/: write them to separate --out "
         "folders");
   }
-  for (const auto& name : datasets) submission_format(name);  // fail before any work
+  for (const auto& name : datasets) eval::submission_format(name);  // fail before any work
   nlohmann::json doc;
   doc["mode"] = "submission";
   doc["model"] = model_json(predictor, cfg.model);
   doc["out"] = opts.out_dir;
   doc["method"] = opts.method;
   for (const auto& name : datasets) {
-    const std::string format = submission_format(name);
+    const std::string format = eval::submission_format(name);
     std::vector<data::Split> splits = {data::Split::Test};
     if (format == "middlebury" && opts.middlebury_training) splits.push_back(data::Split::Train);
     for (const auto split : splits) {
@@ -119,7 +120,7 @@ nlohmann::json run_submission(const infer::Predictor& predictor, const Config& c
       // Middlebury training: the official scenes (MiddEval3/official_train.txt), as evaluated.
       dopts.evaluation = split == data::Split::Train;
       const auto dataset = data::make_dataset(name, cfg.data, dopts);
-      SubmissionOptions so;
+      eval::SubmissionOptions so;
       so.log = &log;
       so.out_dir = opts.out_dir;
       so.format = format;
@@ -137,7 +138,7 @@ nlohmann::json run_submission(const infer::Predictor& predictor, const Config& c
       log << "== submission " << so.display_name << ": " << dataset->size() << " images -> "
           << opts.out_dir << "\n"
           << std::flush;
-      const auto result = write_submission_dataset(predictor, *dataset, so);
+      const auto result = eval::write_submission_dataset(predictor, *dataset, so);
       auto j = result.to_json();
       j["format"] = format;
       doc["datasets"][key] = j;
@@ -157,4 +158,4 @@ nlohmann::json run_submission(const infer::Predictor& predictor, const Config& c
   return doc;
 }
 
-}  // namespace defom::eval
+}  // namespace defom::run

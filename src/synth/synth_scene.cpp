@@ -20,9 +20,9 @@
 #include <stdexcept>
 #include <thread>
 
-#include "data/synth_internal.h"
+#include "synth/synth_internal.h"
 
-namespace defom::data::synth_detail {
+namespace defom::synth::detail {
 
 namespace {
 
@@ -141,104 +141,119 @@ Layer full_plane(const Frame& f) {
 
 // ---- scene -------------------------------------------------------------------------------------
 
-// The layers of one scene (background first), textures not yet made.
-std::vector<Layer> make_layers(Rng& rng, const SynthOptions& opts, SynthPart part, const Frame& f) {
+namespace {
+
+// Driving: a far wall, a ground plane from just below the horizon to the bottom, and objects
+// (boxes and poles) mostly standing on the ground. `gap`: how much nearer than the background
+// objects are; `hi`: the largest disparity.
+std::vector<Layer> driving_layers(Rng& rng, const SynthOptions& opts, const Frame& f, double gap,
+                                  double hi) {
   const double m = f.max_disp;
-  const double size = std::sqrt(static_cast<double>(f.h) * f.w);
-  const double gap = std::max(0.5, 0.02 * m);  // objects are this much nearer than the background
-  const double hi = 0.97 * m;
   std::vector<Layer> layers;
-  double bg_max = 0;
-  int n_objects = 0;
-  double size_factor = 1.0;
-  double probs[3] = {0.35, 0.3, 0.35};  // rectangle, ellipse, polygon
-  if (part == SynthPart::Driving) {
-    // A far wall, and a ground plane from just below the horizon to the bottom.
-    Layer wall = full_plane(f);
-    const double dw = rng.uniform(std::max(0.3, 0.01 * m), std::max(0.6, 0.05 * m));
-    wall.a = dw;
-    layers.push_back(wall);
-    Layer ground = full_plane(f);
-    ground.y0 = static_cast<int>(std::lround(rng.uniform(0.35, 0.55) * f.h));
-    const double d_top = dw + gap;
-    const double d_bottom = rng.uniform(0.5, 0.9) * m;
-    double b = rng.uniform(-0.02, 0.02) * m / f.w;
-    double c = (d_bottom - d_top - std::abs(b) * f.wd) / std::max(1, f.h - 1 - ground.y0);
-    if (c <= 0) {
-      b = 0;
-      c = (d_bottom - d_top) / std::max(1, f.h - 1 - ground.y0);
-    }
-    ground.b = b;
-    ground.c = c;
-    // Smallest value (over x at the top row) = d_top.
-    ground.a = d_top - c * ground.y0 - std::min(0.0, b * (f.wd - 1));
-    if (ground.y0 <= ground.y1) layers.push_back(ground);
-    bg_max = dw;
-    n_objects = rng.integer((opts.min_objects + 1) / 2, (opts.max_objects + 1) / 2);
-    probs[0] = 0.7;
-    probs[1] = 0.1;
-    probs[2] = 0.2;
-    for (int k = 0; k < n_objects; ++k) {
-      const bool pole = rng.chance(0.25);
-      const double hu = pole ? rng.uniform(0.005, 0.02) * f.w : rng.uniform(0.04, 0.16) * f.w;
-      const double hv = pole ? rng.uniform(0.1, 0.3) * f.h : rng.uniform(0.04, 0.14) * f.h;
-      const double cx = rng.uniform(-0.1, 1.1) * f.w;
-      if (rng.chance(0.75) && layers.size() > 1) {
-        // Standing on the ground: fronto-parallel at the ground's disparity at its foot.
-        const Layer& g = layers[1];
-        const double yb = rng.uniform(g.y0 + 2, 1.15 * f.h);
-        const double d = std::clamp(g.disp(cx, yb), dw + gap, hi);
-        Layer l;
-        l.kind = rng.chance(0.8) ? ShapeKind::Rect : ShapeKind::Ellipse;
-        l.cx = cx;
-        l.cy = yb - hv;
-        l.hu = hu;
-        l.hv = hv;
-        l.a = d;
-        if (clip_box(l, f)) layers.push_back(l);
-      } else {
-        Layer l = random_shape(rng, cx, rng.uniform(0.0, 0.6) * f.h, std::sqrt(hu * hv), probs);
-        set_plane(rng, l, dw + gap, hi, 0.3, 0.05, shape_extent(l));
-        if (clip_box(l, f)) layers.push_back(l);
-      }
-    }
-  } else {
-    Layer bg = full_plane(f);
-    set_plane(rng, bg, std::max(0.3, 0.01 * m), std::max(0.6, 0.2 * m), 0.5, 0.1 * m / f.w,
-              {0.5 * f.wd, 0.5 * f.h});
-    bg_max = max_over_box(bg);
-    layers.push_back(bg);
-    if (part == SynthPart::Monkaa) {
-      // Fewer, larger objects (Monkaa's characters are close to the camera).
-      n_objects = rng.integer((opts.min_objects + 1) / 2, (opts.max_objects + 1) / 2);
-      size_factor = 1.8;
-      probs[0] = 0.2;
-      probs[1] = 0.4;
-      probs[2] = 0.4;
+  Layer wall = full_plane(f);
+  const double dw = rng.uniform(std::max(0.3, 0.01 * m), std::max(0.6, 0.05 * m));
+  wall.a = dw;
+  layers.push_back(wall);
+  Layer ground = full_plane(f);
+  ground.y0 = static_cast<int>(std::lround(rng.uniform(0.35, 0.55) * f.h));
+  const double d_top = dw + gap;
+  const double d_bottom = rng.uniform(0.5, 0.9) * m;
+  double b = rng.uniform(-0.02, 0.02) * m / f.w;
+  double c = (d_bottom - d_top - std::abs(b) * f.wd) / std::max(1, f.h - 1 - ground.y0);
+  if (c <= 0) {
+    b = 0;
+    c = (d_bottom - d_top) / std::max(1, f.h - 1 - ground.y0);
+  }
+  ground.b = b;
+  ground.c = c;
+  // Smallest value (over x at the top row) = d_top.
+  ground.a = d_top - c * ground.y0 - std::min(0.0, b * (f.wd - 1));
+  if (ground.y0 <= ground.y1) layers.push_back(ground);
+  const int n_objects = rng.integer((opts.min_objects + 1) / 2, (opts.max_objects + 1) / 2);
+  const double probs[3] = {0.7, 0.1, 0.2};  // rectangle, ellipse, polygon
+  for (int k = 0; k < n_objects; ++k) {
+    const bool pole = rng.chance(0.25);
+    const double hu = pole ? rng.uniform(0.005, 0.02) * f.w : rng.uniform(0.04, 0.16) * f.w;
+    const double hv = pole ? rng.uniform(0.1, 0.3) * f.h : rng.uniform(0.04, 0.14) * f.h;
+    const double cx = rng.uniform(-0.1, 1.1) * f.w;
+    if (rng.chance(0.75) && layers.size() > 1) {
+      // Standing on the ground: fronto-parallel at the ground's disparity at its foot.
+      const Layer& g = layers[1];
+      const double yb = rng.uniform(g.y0 + 2, 1.15 * f.h);
+      const double d = std::clamp(g.disp(cx, yb), dw + gap, hi);
+      Layer l;
+      l.kind = rng.chance(0.8) ? ShapeKind::Rect : ShapeKind::Ellipse;
+      l.cx = cx;
+      l.cy = yb - hv;
+      l.hu = hu;
+      l.hv = hv;
+      l.a = d;
+      if (clip_box(l, f)) layers.push_back(l);
     } else {
-      n_objects = rng.integer(opts.min_objects, opts.max_objects);
-    }
-    for (int k = 0; k < n_objects; ++k) {
-      const double r = size * rng.uniform(0.04, 0.28) * size_factor;
-      Layer l =
-          random_shape(rng, rng.uniform(-0.1, 1.1) * f.w, rng.uniform(-0.1, 1.1) * f.h, r, probs);
-      set_plane(rng, l, bg_max + gap, hi, 0.4, 0.1, shape_extent(l));
+      Layer l = random_shape(rng, cx, rng.uniform(0.0, 0.6) * f.h, std::sqrt(hu * hv), probs);
+      set_plane(rng, l, dw + gap, hi, 0.3, 0.05, shape_extent(l));
       if (clip_box(l, f)) layers.push_back(l);
     }
   }
-  if (opts.integer_disparity) {
-    // Fronto-parallel at integer disparities, objects still nearer than the background.
-    const double top = std::ceil(m) - 1;
-    double bg_int = 0;
-    for (std::size_t i = 0; i < layers.size(); ++i) {
-      Layer& l = layers[i];
-      const double centre = l.disp(l.cx, 0.5 * (l.y0 + l.y1));
-      l.b = l.c = 0;
-      l.a = std::clamp(std::round(centre), 1.0, top);
-      if (i == 0) bg_int = l.a;
-      if (i > 0) l.a = std::clamp(l.a, std::min(bg_int + 1, top), top);
-    }
+  return layers;
+}
+
+// FlyingThings3D and Monkaa: a slanted background plane and flying shapes in front of it
+// (Monkaa: fewer, larger objects, as its characters are close to the camera).
+std::vector<Layer> flying_layers(Rng& rng, const SynthOptions& opts, SynthPart part, const Frame& f,
+                                 double gap, double hi) {
+  const double m = f.max_disp;
+  const double size = std::sqrt(static_cast<double>(f.h) * f.w);
+  std::vector<Layer> layers;
+  Layer bg = full_plane(f);
+  set_plane(rng, bg, std::max(0.3, 0.01 * m), std::max(0.6, 0.2 * m), 0.5, 0.1 * m / f.w,
+            {0.5 * f.wd, 0.5 * f.h});
+  const double bg_max = max_over_box(bg);
+  layers.push_back(bg);
+  const bool monkaa = part == SynthPart::Monkaa;
+  const int n_objects = monkaa ? rng.integer((opts.min_objects + 1) / 2, (opts.max_objects + 1) / 2)
+                               : rng.integer(opts.min_objects, opts.max_objects);
+  const double size_factor = monkaa ? 1.8 : 1.0;
+  double probs[3] = {0.35, 0.3, 0.35};  // rectangle, ellipse, polygon
+  if (monkaa) {
+    probs[0] = 0.2;
+    probs[1] = 0.4;
+    probs[2] = 0.4;
   }
+  for (int k = 0; k < n_objects; ++k) {
+    const double r = size * rng.uniform(0.04, 0.28) * size_factor;
+    Layer l =
+        random_shape(rng, rng.uniform(-0.1, 1.1) * f.w, rng.uniform(-0.1, 1.1) * f.h, r, probs);
+    set_plane(rng, l, bg_max + gap, hi, 0.4, 0.1, shape_extent(l));
+    if (clip_box(l, f)) layers.push_back(l);
+  }
+  return layers;
+}
+
+// Fronto-parallel at integer disparities, objects still nearer than the background.
+void round_to_integer_disparities(std::vector<Layer>& layers, double max_disp) {
+  const double top = std::ceil(max_disp) - 1;
+  double bg_int = 0;
+  for (std::size_t i = 0; i < layers.size(); ++i) {
+    Layer& l = layers[i];
+    const double centre = l.disp(l.cx, 0.5 * (l.y0 + l.y1));
+    l.b = l.c = 0;
+    l.a = std::clamp(std::round(centre), 1.0, top);
+    if (i == 0) bg_int = l.a;
+    if (i > 0) l.a = std::clamp(l.a, std::min(bg_int + 1, top), top);
+  }
+}
+
+}  // namespace
+
+// The layers of one scene (background first), textures not yet made.
+std::vector<Layer> make_layers(Rng& rng, const SynthOptions& opts, SynthPart part, const Frame& f) {
+  const double gap = std::max(0.5, 0.02 * f.max_disp);  // objects nearer than the background
+  const double hi = 0.97 * f.max_disp;
+  std::vector<Layer> layers = part == SynthPart::Driving
+                                  ? driving_layers(rng, opts, f, gap, hi)
+                                  : flying_layers(rng, opts, part, f, gap, hi);
+  if (opts.integer_disparity) round_to_integer_disparities(layers, f.max_disp);
   // Back to front (by the disparity at the centre; the z-buffer decides per pixel anyway, the
   // order only breaks exact ties, identically in both views).
   std::stable_sort(layers.begin() + 1, layers.end(), [](const Layer& p, const Layer& q) {
@@ -345,4 +360,4 @@ void final_pass(Rng& rng, cv::Mat& left, cv::Mat& right) {
   }
 }
 
-}  // namespace defom::data::synth_detail
+}  // namespace defom::synth::detail

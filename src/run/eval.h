@@ -11,19 +11,23 @@
 #include "eval/evaluate.h"
 #include "io/config.h"
 
-namespace defom::eval {
+namespace defom::run {
 
 // The datasets, the Middlebury resolution and what a bad sample does come from the config
 // (eval.datasets, eval.middlebury_res, eval.on_error), as the left-right threshold
 // (camera.lr_tau): run_evaluation sets them in `evaluate`.
+// The paper's "time (s) for a 960x540 input": one timed forward of a synthetic h x w pair after
+// `warmup` untimed ones (JSON "time_960x540_s"; slow on CPU).
+struct ForwardTiming {
+  bool enabled = false;
+  int64_t h = 540, w = 960;
+  int warmup = 1;
+};
+
 struct EvalRunOptions {
   std::string json_out;  // all numbers as JSON (atomic) when set
-  EvaluateOptions evaluate;
-  // The paper's "time (s) for a 960x540 input": one timed forward of a synthetic
-  // time_h x time_w pair after time_warmup untimed ones (JSON "time_960x540_s"; slow on CPU).
-  bool time_forward = false;
-  int64_t time_h = 540, time_w = 960;
-  int time_warmup = 1;
+  eval::EvaluateOptions evaluate;
+  ForwardTiming timing;
 };
 
 // The JSON document's "model" entry: encoder, ablation switches, parameter counts, iterations.
@@ -42,7 +46,8 @@ struct SubmitRunOptions {
   bool middlebury_training = false;  // also write training<res> (MiddEval3 uploads need both)
   std::string json_out;              // file list and runtimes as JSON when set
   int64_t limit = -1;
-  int warmup = 1;  // untimed forwards on each dataset's first image (SubmissionOptions::warmup)
+  int warmup =
+      1;  // untimed forwards on each dataset's first image (eval::SubmissionOptions::warmup)
 };
 
 // Writes the benchmark files of each cfg.eval.datasets entry's TEST split (data::Split::Test, no
@@ -52,4 +57,4 @@ struct SubmitRunOptions {
 nlohmann::json run_submission(const infer::Predictor& predictor, const Config& cfg,
                               const SubmitRunOptions& opts, std::ostream& log);
 
-}  // namespace defom::eval
+}  // namespace defom::run

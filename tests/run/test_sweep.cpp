@@ -10,12 +10,12 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "eval/eval_cli.h"
 #include "infer/predictor.h"
 #include "io/checkpoint.h"
+#include "run/eval.h"
+#include "run/sweep.h"
 #include "synth_util.h"
 #include "test_util.h"
-#include "train/experiments.h"
 #include "train/trainer.h"
 
 using namespace defom;
@@ -33,7 +33,7 @@ const std::string& synthetic_root() {
   static defom::testing::TempDir dir("sweep_data");
   static const std::string root = [] {
     const auto o = defom::testing::small_synth(dir.file("Synthetic"), 4, 2);
-    data::generate_synthetic(o);
+    synth::generate_synthetic(o);
     return o.out;
   }();
   return root;
@@ -52,18 +52,18 @@ std::string base_yaml() {
          synthetic_root() + "}}\n";
 }
 
-train::TrainingSweepOptions grid_sweep(const std::string& base, const std::string& out) {
-  train::TrainingSweepOptions o;
+run::TrainingSweepOptions grid_sweep(const std::string& base, const std::string& out) {
+  run::TrainingSweepOptions o;
   o.base_configs = {base};
-  o.grid = {train::parse_grid_axis("train.lr=1e-4,4e-4"),
-            train::parse_grid_axis("model.corr_levels=1,2")};
+  o.grid = {run::parse_grid_axis("train.lr=1e-4,4e-4"),
+            run::parse_grid_axis("model.corr_levels=1,2")};
   o.out = out;
   return o;
 }
 
 // The same run made by hand: the config, the Trainer, the evaluation.
 nlohmann::json train_and_evaluate(const std::string& base,
-                                  const std::vector<std::string>& overrides,
+                                  const std::vector<ConfigOverride>& overrides,
                                   const std::string& dir) {
   Config cfg = load_config({base}, overrides);
   cfg.train.name = "by_hand";
@@ -82,8 +82,8 @@ nlohmann::json train_and_evaluate(const std::string& base,
   eval_cfg.eval.scale_iters = 0;
   eval_cfg.eval.datasets = {"things"};
   infer::Predictor predictor(eval_cfg, popts);
-  eval::EvalRunOptions ropts;
-  return eval::run_evaluation(predictor, eval_cfg, ropts, log);
+  run::EvalRunOptions ropts;
+  return run::run_evaluation(predictor, eval_cfg, ropts, log);
 }
 
 void expect_same_numbers(const nlohmann::json& a, const nlohmann::json& b,
@@ -101,12 +101,12 @@ void expect_same_numbers(const nlohmann::json& a, const nlohmann::json& b,
 }  // namespace
 
 TEST(TrainingSweep, GridParsing) {
-  auto a = train::parse_grid_axis("train.image_size=[64,96],[96, 128]");
+  auto a = run::parse_grid_axis("train.image_size=[64,96],[96, 128]");
   EXPECT_EQ(a.key, "train.image_size");
   EXPECT_EQ(a.values, (std::vector<std::string>{"[64,96]", "[96, 128]"}));
   for (const char* bad :
        {"train.lr", "=1,2", "train.lr=1e-4,,2e-4", "train.lr=", "a=[1,2", "train.lr=1e-4,1e-4"}) {
-    EXPECT_THROW(train::parse_grid_axis(bad), std::invalid_argument) << bad;
+    EXPECT_THROW(run::parse_grid_axis(bad), std::invalid_argument) << bad;
   }
 }
 
@@ -115,9 +115,9 @@ TEST(TrainingSweep, RefusesUnknownSharedAndOwnedKeys) {
   const std::string base = tmp.file("base.yaml");
   write_text(base, base_yaml());
   auto o = grid_sweep(base, tmp.file("out"));
-  o.grid.push_back(train::parse_grid_axis("train.no_such_key=1,2"));
+  o.grid.push_back(run::parse_grid_axis("train.no_such_key=1,2"));
   try {
-    train::list_variants(o);
+    run::list_variants(o);
     ADD_FAILURE() << "no error";
   } catch (const std::exception& e) {
     EXPECT_NE(std::string(e.what()).find("no_such_key"), std::string::npos) << e.what();
@@ -126,20 +126,20 @@ TEST(TrainingSweep, RefusesUnknownSharedAndOwnedKeys) {
   }
   o = grid_sweep(base, tmp.file("out"));
   o.overrides = {"train.lr=1e-3"};
-  EXPECT_THROW(train::list_variants(o), std::invalid_argument);
+  EXPECT_THROW(run::list_variants(o), std::invalid_argument);
   o.overrides = {"train.checkpoint_dir=/tmp/x"};
-  EXPECT_THROW(train::list_variants(o), std::invalid_argument);
+  EXPECT_THROW(run::list_variants(o), std::invalid_argument);
   o.overrides = {};
   o.rank = 2;
   o.world = 2;
-  EXPECT_THROW(train::list_variants(o), std::invalid_argument);
+  EXPECT_THROW(run::list_variants(o), std::invalid_argument);
 }
 
 TEST(TrainingSweep, GridRowsEqualTheSameRunsMadeSeparately) {
   defom::testing::TempDir tmp("sweep_grid");
   const std::string base = tmp.file("base.yaml");
   write_text(base, base_yaml());
-  const auto variants = train::list_variants(grid_sweep(base, tmp.file("out")));
+  const auto variants = run::list_variants(grid_sweep(base, tmp.file("out")));
   ASSERT_EQ(variants.size(), 4u);
   EXPECT_EQ(variants[0].name, "base+lr=1e-4+corr_levels=1");
   EXPECT_EQ(variants[3].name, "base+lr=4e-4+corr_levels=2");
@@ -150,11 +150,11 @@ TEST(TrainingSweep, GridRowsEqualTheSameRunsMadeSeparately) {
   auto o = grid_sweep(base, tmp.file("out"));
   o.world = 2;
   o.rank = 0;
-  const auto half = train::run_training_sweep(o, log0);
+  const auto half = run::run_training_sweep(o, log0);
   EXPECT_EQ(half["variants"].size(), 2u) << log0.str();
   EXPECT_EQ(half["pending"].size(), 2u);
   o.rank = 1;
-  const auto doc = train::run_training_sweep(o, log1);
+  const auto doc = run::run_training_sweep(o, log1);
   ASSERT_EQ(doc["variants"].size(), 4u) << log1.str();
   EXPECT_TRUE(doc["pending"].empty());
   EXPECT_EQ(doc["failed"], 0);
@@ -193,18 +193,18 @@ TEST(TrainingSweep, InterruptedSweepResumesAndFinishedVariantsAreSkipped) {
              "include: ../base.yaml\nmodel: {corr_levels: 1}\ntrain: {num_steps: 3}\n");
   write_text(tmp.file("variants/b_corr2.yaml"),
              "include: ../base.yaml\nmodel: {corr_levels: 2}\ntrain: {num_steps: 3}\n");
-  train::TrainingSweepOptions o;
+  run::TrainingSweepOptions o;
   o.config_dir = tmp.file("variants");
   // Uninterrupted, for reference.
   o.out = tmp.file("whole");
   std::ostringstream log;
-  const auto whole = train::run_training_sweep(o, log);
+  const auto whole = run::run_training_sweep(o, log);
   ASSERT_EQ(whole["variants"].size(), 2u) << log.str();
   // Killed after step 2 of the first variant, then the same command again.
   o.out = tmp.file("resumed");
   o.stop_after = 1;
   std::ostringstream log1;
-  const auto first = train::run_training_sweep(o, log1);
+  const auto first = run::run_training_sweep(o, log1);
   EXPECT_TRUE(first["interrupted"].get<bool>());
   EXPECT_EQ(first["variants"].size(), 0u);
   EXPECT_EQ(first["pending"].size(), 2u);
@@ -212,7 +212,7 @@ TEST(TrainingSweep, InterruptedSweepResumesAndFinishedVariantsAreSkipped) {
   EXPECT_FALSE(fs::exists(tmp.file("resumed/checkpoints/a_corr1/a_corr1.pth")));
   o.stop_after = -1;
   std::ostringstream log2;
-  const auto second = train::run_training_sweep(o, log2);
+  const auto second = run::run_training_sweep(o, log2);
   EXPECT_NE(log2.str().find("variant a_corr1: resuming"), std::string::npos) << log2.str();
   EXPECT_NE(log2.str().find("resumed " + tmp.file("resumed/checkpoints/a_corr1/latest.pth") +
                             " at step 1"),
@@ -237,7 +237,7 @@ TEST(TrainingSweep, InterruptedSweepResumesAndFinishedVariantsAreSkipped) {
   const auto final_a = tmp.file("resumed/checkpoints/a_corr1/a_corr1.pth");
   const auto mtime = fs::last_write_time(final_a);
   std::ostringstream log3;
-  const auto third = train::run_training_sweep(o, log3);
+  const auto third = run::run_training_sweep(o, log3);
   EXPECT_NE(log3.str().find("variant a_corr1: done, skipped"), std::string::npos) << log3.str();
   EXPECT_NE(log3.str().find("variant b_corr2: done, skipped"), std::string::npos) << log3.str();
   EXPECT_EQ(log3.str().find("training on"), std::string::npos) << log3.str();
@@ -247,7 +247,7 @@ TEST(TrainingSweep, InterruptedSweepResumesAndFinishedVariantsAreSkipped) {
   o.overrides = {"train.num_steps=5"};
   try {
     std::ostringstream log4;
-    train::run_training_sweep(o, log4);
+    run::run_training_sweep(o, log4);
     ADD_FAILURE() << "no error";
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("another configuration"), std::string::npos) << e.what();
