@@ -22,6 +22,7 @@
 #include <variant>
 
 #include "io/config_schema.h"
+#include "util/strings.h"
 
 namespace defom {
 using namespace config_detail;
@@ -476,13 +477,7 @@ void apply_override_impl(Config& cfg, const ConfigOverride& override_,
   const size_t eq = assignment.find('=');
   if (eq == std::string::npos)
     fail(shown + ": expected KEY=VALUE (e.g. train.lr=1e-4 or model.hidden_dims=[128,128,128])");
-  auto trim = [](std::string s) {
-    const char* ws = " \t\r\n";
-    s.erase(0, s.find_first_not_of(ws));
-    s.erase(s.find_last_not_of(ws) + 1);
-    return s;
-  };
-  const std::string key = trim(assignment.substr(0, eq));
+  const std::string key = util::trim(assignment.substr(0, eq));
   const std::string value_text = assignment.substr(eq + 1);
   if (key.empty()) fail(shown + ": the key before '=' is empty");
 

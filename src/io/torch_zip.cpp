@@ -15,6 +15,7 @@
 #include "io/checkpoint.h"
 #include "io/pickle_internal.h"
 #include "util/atomic_file.h"
+#include "util/strings.h"
 
 namespace defom::io::detail {
 
@@ -395,10 +396,7 @@ class Archive final : public TorchArchive {
     in.seekg(static_cast<std::streamoff>(v->data_offset));
     in.read(text.data(), static_cast<std::streamsize>(text.size()));
     if (!in) fail(path_, std::string("read error while reading the record '") + name + "'");
-    const size_t first = text.find_first_not_of(" \t\r\n");
-    const size_t last = text.find_last_not_of(" \t\r\n");
-    const std::string digits =
-        first == std::string::npos ? "" : text.substr(first, last - first + 1);
+    const std::string digits = util::trim(text);
     uint64_t version = 0;
     bool ok = !digits.empty() && digits.size() <= 6;
     for (char c : digits) {
