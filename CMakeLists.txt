@@ -67,6 +67,15 @@ target_link_libraries(defomlib_io PUBLIC defomlib_base ${TORCH_LIBRARIES})
 
 defom_library(defomlib_models models/*.cpp models/kernels/*.cpp)
 target_link_libraries(defomlib_models PUBLIC defomlib_io OpenMP::OpenMP_CXX)
+# oneDNN's sgemm for the Winograd products (models/kernels/winograd_conv.cpp): the libdnnl that
+# LibTorch links (Debian's libdnnl2, a dependency of libtorch-dev); ATen's bmm without it.
+find_library(DEFOM_DNNL_LIBRARY NAMES dnnl libdnnl.so.2)
+if(DEFOM_DNNL_LIBRARY)
+  target_link_libraries(defomlib_models PRIVATE ${DEFOM_DNNL_LIBRARY})
+  target_compile_definitions(defomlib_models PUBLIC DEFOM_HAVE_DNNL_SGEMM=1)
+else()
+  message(STATUS "oneDNN (libdnnl) not found: the Winograd products run on ATen's bmm")
+endif()
 
 # The libraries follow the folders' includes: data reads files (io) into tensors and includes no
 # model; infer runs the model (and colourises through viz/, in defomlib_base); eval runs the

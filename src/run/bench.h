@@ -43,6 +43,19 @@ void print_top_operators(const std::function<void()>& fn, int n, const std::stri
 // GFLOP/s of a 3x3 convolution 384 -> 128 at 136x240 (batch 1), NCHW and channels-last.
 std::pair<double, double> conv_peak_gflops();
 
+// One 3x3 convolution shape timed forward + backward (input, weight and bias gradients), direct
+// (oneDNN through ATen) and by Winograd F(4x4, 3x3), and what winograd_is_faster chooses for it.
+struct Conv3x3Timing {
+  int64_t N, C, Co, H, W;
+  double direct_s = 0, winograd_s = 0;  // best of the repeats
+  bool chosen = false;                  // winograd_is_faster
+};
+
+// The shapes of the model's 3x3 convolutions in the reference training step (batch 2, 256x512;
+// the encoders see both views at once), each timed `repeats` times after a warm-up; prints a
+// table to `log`.
+std::vector<Conv3x3Timing> run_conv3x3_benchmark(int repeats, std::ostream& log);
+
 // Peak resident set size of this process, GiB.
 double peak_rss_gib();
 

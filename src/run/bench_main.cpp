@@ -94,6 +94,10 @@ int bench_main(int argc, char** argv) {
       "--ops", opts.top_ops,
       "after timing, profile one more forward (--train: step) and print the N slowest operators");
   app.add_flag("!--no-peak", opts.measure_peak, "skip the reference convolution measurement");
+  int conv3x3 = 0;
+  app.add_option("--conv3x3", conv3x3,
+                 "time the model's 3x3 convolution shapes forward + backward, direct and by "
+                 "Winograd (best of N), and print which is faster and what model.winograd picks");
   bool vs_direct = false;
   app.add_flag("--vs-direct", vs_direct,
                "--train: also time the direct NCHW fp32 step, its steps alternating with these, "
@@ -107,6 +111,10 @@ int bench_main(int argc, char** argv) {
     opts.scale_iters = cfg.eval.scale_iters;
     a.configure_runtime(cfg);
     if (!sizes.empty()) opts.sizes = parse_sizes(sizes);
+    if (conv3x3 > 0) {
+      run_conv3x3_benchmark(conv3x3, std::cout);
+      return 0;
+    }
     if (loader_batches > 0) {
       defom::run::run_loader_benchmark(cfg, loader_batches, std::cout);
       if (!train) return 0;

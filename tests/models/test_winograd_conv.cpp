@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include "models/cpu_features.h"
 #include "models/extractor.h"
 #include "models/kernels/winograd_conv.h"
 
@@ -17,10 +18,14 @@ struct Shape {
   int64_t N, C, Co, H, W;
 };
 
-class WinogradConv : public ::testing::TestWithParam<Shape> {};
+// Each shape with the products on oneDNN's sgemm and on ATen's bmm.
+class WinogradConv : public ::testing::TestWithParam<std::tuple<Shape, WinogradProducts>> {};
 
 TEST_P(WinogradConv, MatchesConv2dForwardAndBackward) {
-  const auto s = GetParam();
+  const auto s = std::get<0>(GetParam());
+  WinogradProductsScope products(std::get<1>(GetParam()));
+  if (winograd_products() != std::get<1>(GetParam()))
+    GTEST_SKIP() << "this build has no oneDNN sgemm (libdnnl not found by CMake)";
   torch::manual_seed(7);
   const auto x = torch::randn({s.N, s.C, s.H, s.W}).requires_grad_();
   const auto w = (torch::randn({s.Co, s.C, 3, 3}) / std::sqrt(9.0 * s.C)).requires_grad_();
@@ -49,11 +54,27 @@ TEST_P(WinogradConv, MatchesConv2dForwardAndBackward) {
   EXPECT_LT(rel(g[2], gd[2]), 5e-6);
 }
 
-INSTANTIATE_TEST_SUITE_P(Shapes, WinogradConv,
-                         ::testing::Values(Shape{2, 32, 48, 16, 24},   // whole tiles
-                                           Shape{1, 40, 32, 13, 18},   // partial tiles
-                                           Shape{3, 33, 35, 5, 7},     // partial, odd channels
-                                           Shape{1, 64, 64, 1, 30}));  // one row
+INSTANTIATE_TEST_SUITE_P(
+    Shapes, WinogradConv,
+    ::testing::Combine(::testing::Values(Shape{2, 32, 48, 16, 24},   // whole tiles
+                                         Shape{1, 40, 32, 13, 18},   // partial tiles
+                                         Shape{3, 33, 35, 5, 7},     // partial, odd channels
+                                         Shape{1, 64, 64, 1, 30},    // one row
+                                         Shape{2, 96, 64, 64, 92}),  // two chunks of tiles
+                       ::testing::Values(WinogradProducts::kOneDnn, WinogradProducts::kAten)));
+
+// Where the products run: oneDNN by default when the build found it, ATen's bmm when forced.
+TEST(WinogradConv, ProductsOnOneDnnByDefault) {
+#if DEFOM_HAVE_DNNL_SGEMM
+  EXPECT_EQ(winograd_products(), WinogradProducts::kOneDnn);
+#else
+  EXPECT_EQ(winograd_products(), WinogradProducts::kAten);
+#endif
+  {
+    WinogradProductsScope aten(WinogradProducts::kAten);
+    EXPECT_EQ(winograd_products(), WinogradProducts::kAten);
+  }
+}
 
 TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
   const auto x = torch::randn({2, 96, 16, 64});  // 2 x 4 x 16 = 128 tiles
@@ -67,7 +88,18 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
   EXPECT_THROW(conv3x3_winograd(x, torch::randn({96, 96, 1, 1}), {}), c10::Error);
   EXPECT_FALSE(winograd_is_faster(torch::randn({2, 64, 16, 64}), torch::randn({96, 64, 3, 3})));
   EXPECT_FALSE(winograd_is_faster(x, torch::randn({64, 96, 3, 3})));
-  EXPECT_FALSE(winograd_is_faster(torch::randn({2, 96, 16, 60}), w));  // 120 tiles
+  // The tile threshold: one row of tiles fewer than it is refused, exactly it is taken.
+  const int64_t tiles = winograd_min_tiles();
+  EXPECT_EQ(tiles, host_has(Isa::kAvx512Core) && winograd_products() == WinogradProducts::kOneDnn
+                       ? 64
+                       : 128);
+  EXPECT_TRUE(winograd_is_faster(torch::randn({1, 96, 4, 4 * tiles}), w));
+  EXPECT_FALSE(winograd_is_faster(torch::randn({1, 96, 4, 4 * tiles - 4}), w));
+  {
+    WinogradProductsScope aten(WinogradProducts::kAten);  // the AVX2-timed threshold
+    EXPECT_EQ(winograd_min_tiles(), 128);
+    EXPECT_FALSE(winograd_is_faster(torch::randn({2, 96, 16, 60}), w));  // 120 tiles
+  }
   // conv3x3 without the switch is conv2d to the bit.
   ASSERT_FALSE(winograd_enabled());
   EXPECT_TRUE(torch::equal(conv3x3(x, w, {}), torch::conv2d(x, w, {}, 1, 1)));

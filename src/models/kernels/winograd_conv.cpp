@@ -7,9 +7,27 @@
 
 #include "models/cpu_features.h"
 
+#if DEFOM_HAVE_DNNL_SGEMM
+// oneDNN's C API (libdnnl.so.2, which LibTorch itself links; Debian ships no header for it):
+// row-major C = alpha op(A) op(B) + beta C, JIT-compiled for the CPU at hand.
+extern "C" int dnnl_sgemm(char transa, char transb, int64_t M, int64_t N, int64_t K, float alpha,
+                          const float* A, int64_t lda, const float* B, int64_t ldb, float beta,
+                          float* C, int64_t ldc);
+#endif
+
 namespace defom::models {
 
 namespace {
+
+thread_local WinogradProducts t_products = WinogradProducts::kDefault;
+
+bool products_on_onednn() {
+#if DEFOM_HAVE_DNNL_SGEMM
+  return t_products != WinogradProducts::kAten;
+#else
+  return false;
+#endif
+}
 
 // The transforms are memory-bound passes vectorised along a row of tiles; built for AVX2 + FMA
 // where the CPU has them (GCC's function multi-versioning), else for the baseline.
@@ -294,18 +312,52 @@ void for_chunks(const Geometry& g, const Fn& fn) {
   for (int64_t r0 = 0; r0 < g.rows(); r0 += step) fn(Chunk{r0, std::min(g.rows(), r0 + step)});
 }
 
+// The 36 products of a chunk, C[f] = A[f] op(B[f]) (+ C[f] when accumulate), op(B) = B or B^T.
+// Each tensor is (36, rows, cols) with unit column stride. On oneDNN: one single-threaded sgemm
+// per frequency, the frequencies spread over the threads (a 2-core AVX-512 host runs 36 products
+// of 128x128x512 at ~430 GFLOP/s this way, against ~200 for one threaded sgemm after another and
+// ~150 for OpenBLAS's under OPENBLAS_CORETYPE=Haswell). Else ATen's bmm / baddbmm.
+void frequency_products(const torch::Tensor& A, const torch::Tensor& B, bool transpose_b,
+                        bool accumulate, torch::Tensor& C) {
+#if DEFOM_HAVE_DNNL_SGEMM
+  if (products_on_onednn()) {
+    const int64_t M = A.size(1), K = A.size(2), N = C.size(2);
+    const float* a = A.data_ptr<float>();
+    const float* b = B.data_ptr<float>();
+    float* c = C.data_ptr<float>();
+    const int64_t sa = A.stride(0), sb = B.stride(0), sc = C.stride(0);
+    const int64_t lda = A.stride(1), ldb = B.stride(1), ldc = C.stride(1);
+    at::parallel_for(0, kFreq, 1, [&](int64_t f0, int64_t f1) {
+      for (int64_t f = f0; f < f1; ++f) {
+        const int status = dnnl_sgemm('N', transpose_b ? 'T' : 'N', M, N, K, 1.f, a + f * sa, lda,
+                                      b + f * sb, ldb, accumulate ? 1.f : 0.f, c + f * sc, ldc);
+        TORCH_CHECK(status == 0, "dnnl_sgemm failed with status ", status);
+      }
+    });
+    return;
+  }
+#endif
+  const auto Bop = transpose_b ? B.transpose(1, 2) : B;
+  if (accumulate) {
+    C.baddbmm_(A, Bop);
+  } else {
+    torch::bmm_out(C, A, Bop);
+  }
+}
+
 // y = winograd(x; U) + b with U the transformed filters (36, Co, C).
 torch::Tensor winograd_forward(const torch::Tensor& x, const torch::Tensor& U,
                                const torch::Tensor& b) {
   const auto g = geometry_of(x);
   const int64_t C = x.size(1), Co = U.size(1);
+  TORCH_INTERNAL_ASSERT(U.is_contiguous());
   auto y = torch::empty({g.N, Co, g.H, g.W}, x.options());
   const float* bias = b.defined() ? b.data_ptr<float>() : nullptr;
   for_chunks(g, [&](const Chunk& ch) {
     const auto V = workspace(0, C, ch.tiles(g), x.options());
     auto M = workspace(1, Co, ch.tiles(g), x.options());
     transform_input(x, g, ch, V);
-    torch::bmm_out(M, U, V);
+    frequency_products(U, V, /*transpose_b=*/false, /*accumulate=*/false, M);
     transform_output(M, g, ch, bias, y);
   });
   return y;
@@ -321,7 +373,7 @@ torch::Tensor winograd_filter_grad(const torch::Tensor& x, const torch::Tensor& 
     const auto dM = workspace(1, Co, ch.tiles(g), x.options());
     transform_input(x, g, ch, V);
     adjoint_output(gy, g, ch, dM);
-    dU.baddbmm_(dM, V.transpose(1, 2));
+    frequency_products(dM, V, /*transpose_b=*/true, /*accumulate=*/true, dU);
   });
   return dU;
 }
@@ -369,10 +421,14 @@ bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w) {
          w.size(0) > 0;
 }
 
+int64_t winograd_min_tiles() {
+  return host_has(Isa::kAvx512Core) && products_on_onednn() ? 64 : 128;
+}
+
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w) {
   const auto g = geometry_of(x);
   return x.size(1) >= kWinogradMinChannels && w.size(0) >= kWinogradMinChannels &&
-         g.rows() * g.tw >= kWinogradMinTiles;
+         g.rows() * g.tw >= winograd_min_tiles();
 }
 
 torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
@@ -383,6 +439,14 @@ torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
   return WinogradConv3x3::apply(x, w.contiguous(),
                                 b.defined() ? b : torch::zeros({w.size(0)}, w.options()));
 }
+
+WinogradProducts winograd_products() {
+  return products_on_onednn() ? WinogradProducts::kOneDnn : WinogradProducts::kAten;
+}
+WinogradProductsScope::WinogradProductsScope(WinogradProducts p) : previous_(t_products) {
+  t_products = p;
+}
+WinogradProductsScope::~WinogradProductsScope() { t_products = previous_; }
 
 bool winograd_enabled() { return t_winograd && kernel_choice() != KernelChoice::kAten; }
 WinogradScope::WinogradScope(bool on) : previous_(t_winograd) { t_winograd = on; }

@@ -18,13 +18,31 @@ namespace defom::models {
 bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w);
 
 // Whether it is faster than oneDNN's direct convolution here: at least kWinogradMinChannels
-// input and output channels and kWinogradMinTiles 4x4 output tiles in the batch (thresholds from
-// forward + backward timings by shape on an AVX2 host: the fewer products pay on wide layers
-// with many tiles, and lose to the transforms' memory traffic on narrow or small ones;
-// docs/performance.md gives the commands that measure them).
+// input and output channels and winograd_min_tiles() 4x4 output tiles in the batch. The fewer
+// products pay on wide layers with many tiles and lose to the transforms' memory traffic on
+// narrow or small ones; where they break even depends on the CPU (`defom_bench --conv3x3` times
+// the model's shapes both ways: docs/performance.md).
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w);
 constexpr int64_t kWinogradMinChannels = 96;
-constexpr int64_t kWinogradMinTiles = 128;
+// 128 tiles (timed on AVX2 with the products on ATen's bmm); 64 with AVX-512 and the products on
+// oneDNN, where 256 -> 256 channels at 64 tiles already gain 1.2x.
+int64_t winograd_min_tiles();
+
+// Where the 36 batched products of each chunk run: oneDNN's sgemm (JIT-compiled for the CPU at
+// hand, the default where LibTorch's libdnnl is found at build time) or ATen's bmm (LibTorch's
+// BLAS). A WinogradProductsScope forces one on this thread (tests run both).
+enum class WinogradProducts { kDefault, kOneDnn, kAten };
+WinogradProducts winograd_products();  // what conv3x3_winograd uses here now
+class WinogradProductsScope {
+ public:
+  explicit WinogradProductsScope(WinogradProducts p);
+  ~WinogradProductsScope();
+  WinogradProductsScope(const WinogradProductsScope&) = delete;
+  WinogradProductsScope& operator=(const WinogradProductsScope&) = delete;
+
+ private:
+  WinogradProducts previous_;
+};
 
 // conv2d(x, w, b, stride 1, padding 1) by F(4x4, 3x3), differentiable in x, w and b (b may be
 // undefined). Requires winograd_supports(x, w).
