@@ -11,6 +11,7 @@
 #include <iomanip>
 #include <map>
 #include <string_view>
+#include <tuple>
 
 #include "models/defom_stereo.h"
 #include "models/fill.h"
@@ -188,19 +189,25 @@ double count_gflop(const std::function<void()>& fn) {
   return g_flops / 1e9;
 }
 
-std::vector<Conv3x3Timing> run_conv3x3_benchmark(int repeats, std::ostream& log) {
-  // N, C, Co, H, W: feature and context encoders (both views), motion encoder, GRUs, DPT head.
-  const std::vector<std::array<int64_t, 5>> shapes = {
-      {4, 64, 64, 256, 512}, {4, 64, 64, 128, 256},  {4, 96, 96, 128, 256},  {4, 128, 128, 64, 128},
-      {2, 64, 64, 64, 128},  {2, 128, 128, 64, 128}, {2, 384, 128, 64, 128}, {2, 256, 256, 32, 64},
-      {2, 256, 256, 16, 32}, {2, 384, 128, 32, 64},  {2, 256, 128, 16, 32},  {2, 48, 48, 128, 256}};
+std::vector<std::array<int64_t, 5>> training_step_conv3x3_shapes() {
+  // Feature and context encoders (both views), motion encoder, GRUs, DPT head.
+  return {{4, 64, 64, 256, 512},  {4, 64, 64, 128, 256}, {4, 96, 96, 128, 256},
+          {4, 128, 128, 64, 128}, {2, 64, 64, 64, 128},  {2, 128, 128, 64, 128},
+          {2, 384, 128, 64, 128}, {2, 256, 256, 32, 64}, {2, 256, 256, 16, 32},
+          {2, 384, 128, 32, 64},  {2, 256, 128, 16, 32}, {2, 48, 48, 128, 256}};
+}
+
+std::vector<Conv3x3Timing> run_conv3x3_benchmark(const std::vector<std::array<int64_t, 5>>& shapes,
+                                                 int repeats, std::ostream& log) {
   torch::NoGradGuard no_grad_outside;
   log << "3x3 convolutions, forward + backward (dx, dw, db), best of " << repeats << ", "
       << torch::get_num_threads() << " threads; Winograd products on "
       << (models::winograd_products() == models::WinogradProducts::kOneDnn ? "oneDNN sgemm"
                                                                            : "ATen bmm")
-      << "\n| N | C | Co | HxW | direct (ms) | Winograd (ms) | speed-up | chosen |\n"
-      << "|---:|---:|---:|---:|---:|---:|---:|:-:|\n";
+      << "; the backward does twice the forward's products, so bwd/fwd 2 is the forward's rate"
+      << "\n| N | C | Co | HxW | direct (ms) | of which backward | bwd/fwd | Winograd (ms) | "
+         "speed-up | chosen |\n"
+      << "|---:|---:|---:|---:|---:|---:|---:|---:|---:|:-:|\n";
   std::vector<Conv3x3Timing> out;
   for (const auto& s : shapes) {
     Conv3x3Timing t{s[0], s[1], s[2], s[3], s[4]};
@@ -209,8 +216,9 @@ std::vector<Conv3x3Timing> run_conv3x3_benchmark(int repeats, std::ostream& log)
     const auto w = torch::randn({t.Co, t.C, 3, 3}) / std::sqrt(9.0 * t.C);
     const auto b = torch::randn({t.Co});
     t.chosen = models::winograd_is_faster(x, w);
+    // The best forward + backward of the repeats, and that run's backward.
     const auto time = [&](bool winograd) {
-      double best = 1e30;
+      std::pair<double, double> best{1e30, 0};
       for (int r = 0; r <= repeats; ++r) {  // the first is a warm-up
         torch::AutoGradMode grad(true);
         const auto xg = x.clone().requires_grad_();
@@ -219,18 +227,21 @@ std::vector<Conv3x3Timing> run_conv3x3_benchmark(int repeats, std::ostream& log)
         const double t0 = util::monotonic_seconds();
         const auto y =
             winograd ? models::conv3x3_winograd(xg, wg, bg) : torch::conv2d(xg, wg, bg, 1, 1);
-        y.backward(torch::ones_like(y));
-        const double dt = util::monotonic_seconds() - t0;
-        if (r > 0) best = std::min(best, dt);
+        const auto gy = torch::ones_like(y);
+        const double t1 = util::monotonic_seconds();
+        y.backward(gy);
+        const double t2 = util::monotonic_seconds();
+        if (r > 0 && t2 - t0 < best.first) best = {t2 - t0, t2 - t1};
       }
       return best;
     };
-    t.direct_s = time(false);
-    t.winograd_s = time(true);
+    std::tie(t.direct_s, t.direct_backward_s) = time(false);
+    t.winograd_s = time(true).first;
     log << std::fixed << "| " << t.N << " | " << t.C << " | " << t.Co << " | " << t.H << "x" << t.W
-        << " | " << std::setprecision(1) << 1e3 * t.direct_s << " | " << 1e3 * t.winograd_s << " | "
-        << std::setprecision(2) << t.direct_s / t.winograd_s << "x | "
-        << (t.chosen ? "Winograd" : "direct") << " |\n"
+        << " | " << std::setprecision(1) << 1e3 * t.direct_s << " | " << 1e3 * t.direct_backward_s
+        << " | " << std::setprecision(2) << t.direct_backward_s / (t.direct_s - t.direct_backward_s)
+        << " | " << std::setprecision(1) << 1e3 * t.winograd_s << " | " << std::setprecision(2)
+        << t.direct_s / t.winograd_s << "x | " << (t.chosen ? "Winograd" : "direct") << " |\n"
         << std::flush;
     out.push_back(t);
   }

@@ -2,6 +2,8 @@
 // practical convolution peak measured in the same run, and report the peak RSS.
 #pragma once
 
+#include <array>
+#include <cstdint>
 #include <functional>
 #include <ostream>
 #include <string>
@@ -47,14 +49,18 @@ std::pair<double, double> conv_peak_gflops();
 // (oneDNN through ATen) and by Winograd F(4x4, 3x3), and what winograd_is_faster chooses for it.
 struct Conv3x3Timing {
   int64_t N, C, Co, H, W;
-  double direct_s = 0, winograd_s = 0;  // best of the repeats
+  double direct_s = 0, winograd_s = 0;  // best forward + backward of the repeats
+  double direct_backward_s = 0;         // of which the direct backward
   bool chosen = false;                  // winograd_is_faster
 };
 
-// The shapes of the model's 3x3 convolutions in the reference training step (batch 2, 256x512;
-// the encoders see both views at once), each timed `repeats` times after a warm-up; prints a
-// table to `log`.
-std::vector<Conv3x3Timing> run_conv3x3_benchmark(int repeats, std::ostream& log);
+// The shapes (N, C, Co, H, W) of the model's 3x3 convolutions in the reference training step
+// (batch 2, 256x512; the encoders see both views at once).
+std::vector<std::array<int64_t, 5>> training_step_conv3x3_shapes();
+
+// Each shape timed `repeats` times after a warm-up; prints a table to `log`.
+std::vector<Conv3x3Timing> run_conv3x3_benchmark(const std::vector<std::array<int64_t, 5>>& shapes,
+                                                 int repeats, std::ostream& log);
 
 // Peak resident set size of this process, GiB.
 double peak_rss_gib();

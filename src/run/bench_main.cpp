@@ -112,7 +112,7 @@ int bench_main(int argc, char** argv) {
     a.configure_runtime(cfg);
     if (!sizes.empty()) opts.sizes = parse_sizes(sizes);
     if (conv3x3 > 0) {
-      run_conv3x3_benchmark(conv3x3, std::cout);
+      run_conv3x3_benchmark(training_step_conv3x3_shapes(), conv3x3, std::cout);
       return 0;
     }
     if (loader_batches > 0) {

@@ -86,8 +86,17 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
   EXPECT_FALSE(winograd_supports(x, torch::randn({96, 96, 1, 1})));
   EXPECT_FALSE(winograd_supports(x, torch::randn({96, 64, 3, 3})));
   EXPECT_THROW(conv3x3_winograd(x, torch::randn({96, 96, 1, 1}), {}), c10::Error);
-  EXPECT_FALSE(winograd_is_faster(torch::randn({2, 64, 16, 64}), torch::randn({96, 64, 3, 3})));
-  EXPECT_FALSE(winograd_is_faster(x, torch::randn({64, 96, 3, 3})));
+  // The channel threshold, on the input and on the output side.
+  const int64_t channels = winograd_min_channels();
+  EXPECT_EQ(channels, host_has(Isa::kAvx512Core) && winograd_products() == WinogradProducts::kOneDnn
+                          ? 64
+                          : 96);
+  const int64_t below = channels - 1;
+  EXPECT_FALSE(
+      winograd_is_faster(torch::randn({2, below, 16, 64}), torch::randn({96, below, 3, 3})));
+  EXPECT_FALSE(winograd_is_faster(x, torch::randn({below, 96, 3, 3})));
+  EXPECT_TRUE(winograd_is_faster(torch::randn({2, channels, 16, 64}),
+                                 torch::randn({channels, channels, 3, 3})));
   // The tile threshold: one row of tiles fewer than it is refused, exactly it is taken.
   const int64_t tiles = winograd_min_tiles();
   EXPECT_EQ(tiles, host_has(Isa::kAvx512Core) && winograd_products() == WinogradProducts::kOneDnn
@@ -98,6 +107,7 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
   {
     WinogradProductsScope aten(WinogradProducts::kAten);  // the AVX2-timed threshold
     EXPECT_EQ(winograd_min_tiles(), 128);
+    EXPECT_EQ(winograd_min_channels(), 96);
     EXPECT_FALSE(winograd_is_faster(torch::randn({2, 96, 16, 60}), w));  // 120 tiles
   }
   // conv3x3 without the switch is conv2d to the bit.

@@ -3,14 +3,24 @@
 // What is checked is what the benchmark computes and prints, never how fast anything ran (a
 // ratio of measured times changes with the machine and its load).
 #include <gtest/gtest.h>
+#include <torch/torch.h>
 
+#include <algorithm>
+#include <array>
 #include <map>
 #include <sstream>
 
+#include "models/kernels/winograd_conv.h"
 #include "run/bench.h"
 #include "test_util.h"
 
 using namespace defom;
+
+namespace {
+bool winograd_takes(int64_t N, int64_t C, int64_t Co, int64_t H, int64_t W) {
+  return models::winograd_is_faster(torch::empty({N, C, H, W}), torch::empty({Co, C, 3, 3}));
+}
+}  // namespace
 
 TEST(Bench, StageRangesAccountForTheForward) {
   for (const bool full : {false, true}) {
@@ -58,4 +68,38 @@ TEST(Bench, StageRangesAccountForTheForward) {
     for (const auto& [name, t] : r.stages)
       EXPECT_NE(text.find("\n  " + name + " "), std::string::npos) << name << "\n" << text;
   }
+}
+
+// defom_bench --conv3x3: every shape timed both ways, its backward part of its total, and the
+// "chosen" column is what model.winograd takes for the shape (winograd_is_faster). Small shapes
+// here; the benchmark's own list is checked for the layers it must hold.
+TEST(Bench, Conv3x3TableNamesWhatWinogradTakes) {
+  const std::vector<std::array<int64_t, 5>> shapes = {
+      {1, 48, 48, 32, 64}, {1, 128, 128, 32, 64}, {1, 96, 96, 4, 8}};
+  std::ostringstream log;
+  const auto rows = run::run_conv3x3_benchmark(shapes, 1, log);
+  const std::string text = log.str();
+  ASSERT_EQ(rows.size(), shapes.size()) << text;
+  for (const auto& t : rows) {
+    EXPECT_GT(t.direct_s, 0.0);
+    EXPECT_GT(t.winograd_s, 0.0);
+    EXPECT_GT(t.direct_backward_s, 0.0);
+    EXPECT_LT(t.direct_backward_s, t.direct_s);
+    EXPECT_EQ(t.chosen, winograd_takes(t.N, t.C, t.Co, t.H, t.W))
+        << t.C << "->" << t.Co << " at " << t.H << "x" << t.W;
+    const std::string row = "| " + std::to_string(t.N) + " | " + std::to_string(t.C) + " | " +
+                            std::to_string(t.Co) + " | " + std::to_string(t.H) + "x" +
+                            std::to_string(t.W) + " | ";
+    EXPECT_NE(text.find(row), std::string::npos) << row << "\n" << text;
+  }
+  EXPECT_FALSE(rows[0].chosen);  // 48 channels stay direct
+  EXPECT_TRUE(rows[1].chosen);   // 128 channels, 128 tiles: Winograd on every CPU kind
+  EXPECT_FALSE(rows[2].chosen);  // 2 tiles
+  // The training step's shapes: the full-resolution 64-channel encoder layer and a GRU's.
+  const auto step = run::training_step_conv3x3_shapes();
+  const auto has = [&](std::array<int64_t, 5> s) {
+    return std::find(step.begin(), step.end(), s) != step.end();
+  };
+  EXPECT_TRUE(has({4, 64, 64, 256, 512}));
+  EXPECT_TRUE(has({2, 384, 128, 64, 128}));
 }

@@ -421,14 +421,17 @@ bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w) {
          w.size(0) > 0;
 }
 
-int64_t winograd_min_tiles() {
-  return host_has(Isa::kAvx512Core) && products_on_onednn() ? 64 : 128;
-}
+namespace {
+bool avx512_with_onednn_products() { return host_has(Isa::kAvx512Core) && products_on_onednn(); }
+}  // namespace
+
+int64_t winograd_min_channels() { return avx512_with_onednn_products() ? 64 : 96; }
+int64_t winograd_min_tiles() { return avx512_with_onednn_products() ? 64 : 128; }
 
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w) {
   const auto g = geometry_of(x);
-  return x.size(1) >= kWinogradMinChannels && w.size(0) >= kWinogradMinChannels &&
-         g.rows() * g.tw >= winograd_min_tiles();
+  const int64_t channels = winograd_min_channels();
+  return x.size(1) >= channels && w.size(0) >= channels && g.rows() * g.tw >= winograd_min_tiles();
 }
 
 torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,

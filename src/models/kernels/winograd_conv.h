@@ -17,15 +17,16 @@ namespace defom::models {
 // (N, C, H, W), w (Co, C, 3, 3).
 bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w);
 
-// Whether it is faster than oneDNN's direct convolution here: at least kWinogradMinChannels
+// Whether it is faster than oneDNN's direct convolution here: at least winograd_min_channels()
 // input and output channels and winograd_min_tiles() 4x4 output tiles in the batch. The fewer
 // products pay on wide layers with many tiles and lose to the transforms' memory traffic on
 // narrow or small ones; where they break even depends on the CPU (`defom_bench --conv3x3` times
 // the model's shapes both ways: docs/performance.md).
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w);
-constexpr int64_t kWinogradMinChannels = 96;
-// 128 tiles (timed on AVX2 with the products on ATen's bmm); 64 with AVX-512 and the products on
-// oneDNN, where 256 -> 256 channels at 64 tiles already gain 1.2x.
+// 96 channels and 128 tiles as timed on AVX2 with the products on ATen's bmm; with AVX-512 and
+// the products on oneDNN, 64 channels (64 -> 64: 1.3-1.5x forward + backward; 48 -> 48: 0.75x)
+// and 64 tiles (256 -> 256 at 64 tiles: 1.2-1.4x).
+int64_t winograd_min_channels();
 int64_t winograd_min_tiles();
 
 // Where the 36 batched products of each chunk run: oneDNN's sgemm (JIT-compiled for the CPU at
