@@ -103,3 +103,24 @@ TEST(Bench, Conv3x3TableNamesWhatWinogradTakes) {
   EXPECT_TRUE(has({4, 64, 64, 256, 512}));
   EXPECT_TRUE(has({2, 384, 128, 64, 128}));
 }
+
+// --ops lists the Winograd convolution and its backward by shape, as the ATen operators are
+// (their own ranges, models/kernels/winograd_conv.cpp): without them a Winograd step's time
+// would be missing from the profile.
+TEST(Bench, OperatorProfileListsTheWinogradConvolution) {
+  const auto x = torch::randn({1, 8, 8, 12}).requires_grad_();
+  const auto w = torch::randn({8, 8, 3, 3}).requires_grad_();
+  std::ostringstream log;
+  run::print_top_operators(
+      [&] {
+        const auto y = models::conv3x3_winograd(x, w, torch::Tensor());
+        y.sum().backward();
+      },
+      10, "test", log);
+  const std::string text = log.str();
+  EXPECT_NE(text.find("defom::winograd_conv3x3  [1, 8, 8, 12] [8, 8, 3, 3]"), std::string::npos)
+      << text;
+  EXPECT_NE(text.find("defom::winograd_conv3x3_backward  [1, 8, 8, 12] [1, 8, 8, 12]"),
+            std::string::npos)
+      << text;
+}

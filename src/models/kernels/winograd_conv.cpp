@@ -1,6 +1,7 @@
 #include "models/kernels/winograd_conv.h"
 
 #include <ATen/Parallel.h>
+#include <ATen/record_function.h>
 
 #include <algorithm>
 #include <vector>
@@ -381,6 +382,8 @@ torch::Tensor winograd_filter_grad(const torch::Tensor& x, const torch::Tensor& 
 struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
   static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
                                const torch::Tensor& w, const torch::Tensor& b) {
+    // A profiler range with the shapes (defom_bench --ops lists it like an ATen operator).
+    RECORD_FUNCTION("defom::winograd_conv3x3", std::vector<c10::IValue>({x, w}));
     // x, not its transform, is kept: the transform is 2.25x its size and cheap to redo.
     ctx->save_for_backward({x, w});
     return winograd_forward(x, filter_transform(w), b.contiguous());
@@ -392,6 +395,7 @@ struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
     const auto& x = saved[0];
     const auto& w = saved[1];
     const auto gy = grads[0].contiguous();
+    RECORD_FUNCTION("defom::winograd_conv3x3_backward", std::vector<c10::IValue>({x, gy}));
     torch::Tensor gx, gw, gb;
     if (ctx->needs_input_grad(0)) {
       // The transposed convolution of a stride-1, padding-1 3x3 filter is the same correlation
