@@ -9,16 +9,21 @@
 
 namespace defom::run {
 
-nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg) {
+nlohmann::json model_switches(const ModelConfig& cfg) {
   return {{"encoder", cfg.dinov2_encoder},
-          {"trainable_parameters", predictor.model()->count_parameters(true)},
-          {"parameters", predictor.model()->count_parameters(false)},
-          {"iters", predictor.iters()},
-          {"scale_iters", predictor.scale_iters()},
           {"use_defom_context", cfg.use_defom_context},
           {"use_defom_feature", cfg.use_defom_feature},
           {"depth_init", cfg.depth_init},
           {"scale_update", cfg.scale_update}};
+}
+
+nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg) {
+  auto j = model_switches(cfg);
+  j["trainable_parameters"] = predictor.model()->count_parameters(true);
+  j["parameters"] = predictor.model()->count_parameters(false);
+  j["iters"] = predictor.iters();
+  j["scale_iters"] = predictor.scale_iters();
+  return j;
 }
 
 nlohmann::json run_evaluation(const infer::Predictor& predictor, const Config& cfg,

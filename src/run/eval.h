@@ -30,7 +30,11 @@ struct EvalRunOptions {
   ForwardTiming timing;
 };
 
-// The JSON document's "model" entry: encoder, ablation switches, parameter counts, iterations.
+// The encoder and the ablation switches (the sweep table's CCE, CFE, DI, SU), known as soon as the
+// config loads: a sweep's variant that fails later still shows what it was.
+nlohmann::json model_switches(const ModelConfig& cfg);
+
+// The JSON document's "model" entry: model_switches, parameter counts, iterations.
 nlohmann::json model_json(const infer::Predictor& predictor, const ModelConfig& cfg);
 
 // Evaluates each dataset of cfg.eval.datasets in turn; returns the JSON document (also written

@@ -36,7 +36,7 @@ nlohmann::json run_eval_sweep(const EvalSweepOptions& opts, std::ostream& log) {
     nlohmann::json switches;  // the variant's ablation switches, known once its config loads
     try {
       const Config cfg = load_config({file}, opts.overrides);
-      switches = variant_switches(cfg.model);
+      switches = model_switches(cfg.model);
       infer::PredictorOptions popts;
       popts.fill_deterministic = opts.fill_deterministic;
       popts.strict = opts.strict;

@@ -140,14 +140,6 @@ std::vector<std::string> list_variant_configs(const std::string& dir) {
   return out;
 }
 
-json variant_switches(const ModelConfig& cfg) {
-  return {{"encoder", cfg.dinov2_encoder},
-          {"use_defom_context", cfg.use_defom_context},
-          {"use_defom_feature", cfg.use_defom_feature},
-          {"depth_init", cfg.depth_init},
-          {"scale_update", cfg.scale_update}};
-}
-
 json evaluate_variant(const Config& cfg, const infer::PredictorOptions& popts,
                       const eval::EvaluateOptions& evaluate, const ForwardTiming& timing,
                       std::ostream& log) {

@@ -23,10 +23,6 @@ namespace defom::run {
 // std::invalid_argument when the folder is missing or holds none.
 std::vector<std::string> list_variant_configs(const std::string& dir);
 
-// The variant's ablation switches (the table's CCE, CFE, DI, SU and the encoder), known as soon as
-// its config loads: a variant that fails later still shows what it was.
-nlohmann::json variant_switches(const ModelConfig& cfg);
-
 // Scores the weights `popts` names (or the deterministic fill) with run_evaluation; the document
 // records them as "checkpoint".
 nlohmann::json evaluate_variant(const Config& cfg, const infer::PredictorOptions& popts,
