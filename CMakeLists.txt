@@ -67,6 +67,14 @@ target_link_libraries(defomlib_io PUBLIC defomlib_base ${TORCH_LIBRARIES})
 
 defom_library(defomlib_models models/*.cpp models/kernels/*.cpp)
 target_link_libraries(defomlib_models PUBLIC defomlib_io OpenMP::OpenMP_CXX)
+# The Winograd tile transforms, compiled once per instruction-set level and chosen at run time
+# (models/kernels/winograd_transforms.h); elsewhere than x86-64 both files hold the generic code.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
+  set_source_files_properties(${CMAKE_SOURCE_DIR}/src/models/kernels/winograd_transforms_avx2.cpp
+                              PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")
+  set_source_files_properties(${CMAKE_SOURCE_DIR}/src/models/kernels/winograd_transforms_avx512.cpp
+    PROPERTIES COMPILE_OPTIONS "-mavx512f;-mavx512bw;-mavx512vl;-mavx512dq;-mavx2;-mfma")
+endif()
 # oneDNN's sgemm for the Winograd products (models/kernels/winograd_conv.cpp): the libdnnl that
 # LibTorch links (Debian's libdnnl2, a dependency of libtorch-dev); ATen's bmm without it.
 find_library(DEFOM_DNNL_LIBRARY NAMES dnnl libdnnl.so.2)

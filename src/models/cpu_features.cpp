@@ -101,6 +101,8 @@ const char* kernel_path_name(KernelPath p) {
       return "aten";
     case KernelPath::kGeneric:
       return "generic";
+    case KernelPath::kAvx2:
+      return "avx2";
     case KernelPath::kAvx512:
       return "avx512";
   }

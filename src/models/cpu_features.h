@@ -44,7 +44,7 @@ bool can_run(KernelChoice c);
 KernelChoice kernel_choice();
 
 // What one call of a hand-written kernel runs, as decided from kernel_choice() and its inputs.
-enum class KernelPath { kAten, kGeneric, kAvx512 };
+enum class KernelPath { kAten, kGeneric, kAvx2, kAvx512 };
 const char* kernel_path_name(KernelPath p);
 
 // Forces a kernel choice process-wide while it exists (tests; not thread-scoped, since kernels

@@ -6,6 +6,7 @@
 #include "models/cpu_features.h"
 #include "models/extractor.h"
 #include "models/kernels/winograd_conv.h"
+#include "models/kernels/winograd_transforms.h"
 
 namespace defom::models {
 namespace {
@@ -18,14 +19,27 @@ struct Shape {
   int64_t N, C, Co, H, W;
 };
 
-// Each shape with the products on oneDNN's sgemm and on ATen's bmm.
-class WinogradConv : public ::testing::TestWithParam<std::tuple<Shape, WinogradProducts>> {};
+bool host_runs(KernelPath transforms) {
+  return transforms == KernelPath::kGeneric ||
+         (transforms == KernelPath::kAvx2 && host_has(Isa::kAvx2)) ||
+         (transforms == KernelPath::kAvx512 && host_has(Isa::kAvx512Core));
+}
+
+// Each shape with the products on oneDNN's sgemm and on ATen's bmm, and with each variant of the
+// tile transforms this CPU runs.
+class WinogradConv
+    : public ::testing::TestWithParam<std::tuple<Shape, WinogradProducts, KernelPath>> {};
 
 TEST_P(WinogradConv, MatchesConv2dForwardAndBackward) {
   const auto s = std::get<0>(GetParam());
   WinogradProductsScope products(std::get<1>(GetParam()));
   if (winograd_products() != std::get<1>(GetParam()))
     GTEST_SKIP() << "this build has no oneDNN sgemm (libdnnl not found by CMake)";
+  const KernelPath path = std::get<2>(GetParam());
+  if (!host_runs(path))
+    GTEST_SKIP() << "this CPU (" << isa_name(host_isa()) << ") cannot run the "
+                 << kernel_path_name(path) << " transforms";
+  winograd::TransformsScope transforms(path);
   torch::manual_seed(7);
   const auto x = torch::randn({s.N, s.C, s.H, s.W}).requires_grad_();
   const auto w = (torch::randn({s.Co, s.C, 3, 3}) / std::sqrt(9.0 * s.C)).requires_grad_();
@@ -60,8 +74,40 @@ INSTANTIATE_TEST_SUITE_P(
                                          Shape{1, 40, 32, 13, 18},   // partial tiles
                                          Shape{3, 33, 35, 5, 7},     // partial, odd channels
                                          Shape{1, 64, 64, 1, 30},    // one row
+                                         Shape{2, 8, 16, 3, 2},      // narrower than a tile
                                          Shape{2, 96, 64, 64, 92}),  // two chunks of tiles
-                       ::testing::Values(WinogradProducts::kOneDnn, WinogradProducts::kAten)));
+                       ::testing::Values(WinogradProducts::kOneDnn, WinogradProducts::kAten),
+                       ::testing::Values(KernelPath::kGeneric, KernelPath::kAvx2,
+                                         KernelPath::kAvx512)));
+
+// The transforms run the highest variant the CPU has (a dispatch on the CPU model instead of its
+// features once ran the SSE2 code on every CPU but one), each variant is its own code, and a
+// variant the CPU lacks is refused.
+TEST(WinogradConv, TransformsFollowTheCpu) {
+  const KernelPath expected = host_has(Isa::kAvx512Core) ? KernelPath::kAvx512
+                              : host_has(Isa::kAvx2)     ? KernelPath::kAvx2
+                                                         : KernelPath::kGeneric;
+  std::cout << "Winograd transforms: " << kernel_path_name(winograd::transforms_path()) << " on "
+            << isa_name(host_isa()) << "\n";
+  EXPECT_EQ(winograd::transforms_path(), expected);
+  {
+    KernelsScope generic(KernelChoice::kGeneric);
+    EXPECT_EQ(winograd::transforms_path(), KernelPath::kGeneric);
+  }
+  {
+    winograd::TransformsScope forced(KernelPath::kGeneric);
+    EXPECT_EQ(winograd::transforms_path(), KernelPath::kGeneric);
+  }
+  EXPECT_EQ(winograd::transforms_path(), expected);
+#if defined(__x86_64__)
+  EXPECT_NE(winograd::avx2_transforms().input_row, winograd::generic_transforms().input_row);
+  EXPECT_NE(winograd::avx512_transforms().input_row, winograd::avx2_transforms().input_row);
+#endif
+  if (!host_has(Isa::kAvx512Core)) {
+    EXPECT_THROW(winograd::TransformsScope(KernelPath::kAvx512), std::invalid_argument);
+  }
+  EXPECT_THROW(winograd::transforms(KernelPath::kAten), std::invalid_argument);
+}
 
 // Where the products run: oneDNN by default when the build found it, ATen's bmm when forced.
 TEST(WinogradConv, ProductsOnOneDnnByDefault) {

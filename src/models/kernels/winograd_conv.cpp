@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "models/cpu_features.h"
+#include "models/kernels/winograd_transforms.h"
 
 #if DEFOM_HAVE_DNNL_SGEMM
 // oneDNN's C API (libdnnl.so.2, which LibTorch itself links; Debian ships no header for it):
@@ -30,77 +31,11 @@ bool products_on_onednn() {
 #endif
 }
 
-// The transforms are memory-bound passes vectorised along a row of tiles; built for AVX2 + FMA
-// where the CPU has them (GCC's function multi-versioning), else for the baseline.
-#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
-#define DEFOM_WINOGRAD_CLONES __attribute__((target_clones("arch=haswell", "default")))
-#else
-#define DEFOM_WINOGRAD_CLONES
-#endif
+using winograd::Geometry;
+using winograd::kFreq;
+using winograd::kTile;
 
-constexpr int64_t kTile = 4;   // output tile (m)
-constexpr int64_t kIn = 6;     // input tile (m + r - 1)
-constexpr int64_t kFreq = 36;  // transformed tile entries
-
-// out[k][t] = f(in[0][t], ..., in[NI-1][t])[k] for t < n: one transform step along a row of n
-// tiles. Inputs and outputs never overlap (ivdep: vectorised without overlap checks).
-template <int NI, int NO, typename F>
-inline void map_rows(const float* const (&in)[NI], float* const (&out)[NO], int64_t n, F f) {
-#pragma GCC ivdep
-  for (int64_t t = 0; t < n; ++t) {
-    float v[NI], r[NO];
-    for (int i = 0; i < NI; ++i) v[i] = in[i][t];
-    f(v, r);
-    for (int k = 0; k < NO; ++k) out[k][t] = r[k];
-  }
-}
-
-// B^T applied to 6-vectors: out[k] = sum_j BT[k][j] d_j with B^T = [4 0 -5 0 1 0;
-// 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0; 0 4 0 -5 0 1] (Lavin and Gray's
-// F(4x4, 3x3)).
-inline void apply_bt(const float* const (&d)[6], float* const (&out)[6], int64_t n) {
-  map_rows(d, out, n, [](const float* v, float* o) {
-    o[0] = 4.f * v[0] - 5.f * v[2] + v[4];
-    o[1] = -4.f * (v[1] + v[2]) + v[3] + v[4];
-    o[2] = 4.f * (v[1] - v[2]) - v[3] + v[4];
-    o[3] = 2.f * (v[3] - v[1]) - v[2] + v[4];
-    o[4] = 2.f * (v[1] - v[3]) - v[2] + v[4];
-    o[5] = 4.f * v[1] - 5.f * v[3] + v[5];
-  });
-}
-
-// A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]: 6 rows in, 4 out.
-inline void apply_at(const float* const (&m)[6], float* const (&out)[4], int64_t n) {
-  map_rows(m, out, n, [](const float* v, float* o) {
-    const float a = v[1] + v[2], b = v[1] - v[2], c = v[3] + v[4], e = v[3] - v[4];
-    o[0] = v[0] + a + c;
-    o[1] = b + 2.f * e;
-    o[2] = a + 4.f * c;
-    o[3] = b + 8.f * e + v[5];
-  });
-}
-
-// A (6x4), the adjoint of A^T: 4 rows in, 6 out.
-inline void apply_a(const float* const (&g)[4], float* const (&out)[6], int64_t n) {
-  map_rows(g, out, n, [](const float* v, float* o) {
-    const float s = v[0] + v[2], d = v[1] + v[3], s4 = v[0] + 4.f * v[2],
-                d8 = 2.f * v[1] + 8.f * v[3];
-    o[0] = v[0];
-    o[1] = s + d;
-    o[2] = s - d;
-    o[3] = s4 + d8;
-    o[4] = s4 - d8;
-    o[5] = v[3];
-  });
-}
-
-// The tiles: 4x4 output tiles, th x tw per image; "tile rows" r = n th + ty run over the batch.
 // A chunk is a range of tile rows [r0, r1): its tiles are the columns of the batched product.
-struct Geometry {
-  int64_t N, H, W, th, tw;
-  int64_t rows() const { return N * th; }
-};
-
 struct Chunk {
   int64_t r0, r1;
   int64_t tiles(const Geometry& g) const { return (r1 - r0) * g.tw; }
@@ -109,106 +44,6 @@ struct Chunk {
 // About this many tiles per chunk: the product's columns (~512 keeps sgemm at its rate) and the
 // workspace's size (36 x channels x tiles floats), whatever the image size.
 constexpr int64_t kChunkTiles = 512;
-
-// Tile row `ty` of one plane, deinterleaved: row r (image row 4 ty + r - offset) split into
-// phases ph[r][q][t] = row[4 t + q - offset] for t < tiles, zero outside the image.
-inline void load_phases(const float* plane, const Geometry& g, int64_t ty, int64_t rows,
-                        int64_t offset, int64_t tiles, float* buf) {
-  for (int64_t r = 0; r < rows; ++r) {
-    const int64_t y = kTile * ty + r - offset;
-    float* ph = buf + r * kTile * tiles;
-    if (y < 0 || y >= g.H) {
-      std::fill(ph, ph + kTile * tiles, 0.f);
-      continue;
-    }
-    const float* row = plane + y * g.W;
-    for (int64_t q = 0; q < kTile; ++q) {
-      float* p = ph + q * tiles;
-      for (int64_t t = 0; t < tiles; ++t) {
-        const int64_t x = kTile * t + q - offset;
-        p[t] = (x >= 0 && x < g.W) ? row[x] : 0.f;
-      }
-    }
-  }
-}
-
-// The separable transform of one row of tiles into the 36 frequency planes (planes[f * fs + j]
-// for tile j): `apply` along each of the NI deinterleaved input rows, then along the columns.
-// Tap i of a tile is phase i % 4 at tile t + i / 4 (len: a phase's length).
-template <int NI, void (*Apply)(const float* const (&)[NI], float* const (&)[6], int64_t)>
-inline void tile_row_to_planes(const float* phases, int64_t len, int64_t tw, float* rowt,
-                               float* planes, int64_t fs) {
-  for (int64_t r = 0; r < NI; ++r) {  // along each row
-    const float* ph = phases + r * kTile * len;
-    const float* d[NI];
-    for (int i = 0; i < NI; ++i) d[i] = ph + (i % kTile) * len + i / kTile;
-    float* out[6];
-    for (int k = 0; k < 6; ++k) out[k] = rowt + (r * kIn + k) * tw;
-    Apply(d, out, tw);
-  }
-  for (int64_t k2 = 0; k2 < kIn; ++k2) {  // along the columns
-    const float* d[NI];
-    float* out[6];
-    for (int r = 0; r < NI; ++r) d[r] = rowt + (r * kIn + k2) * tw;
-    for (int k1 = 0; k1 < 6; ++k1) out[k1] = planes + (k1 * kIn + k2) * fs;
-    Apply(d, out, tw);
-  }
-}
-
-// One (channel, tile row) of the input transform: V[f][c][j] = (B^T d B)[f] for the 6x6 input
-// tile d of the row's tiles (rows and columns 4 t - 1 .. 4 t + 4, zero padding), j the tile's
-// column in the chunk; fs: the stride between frequency planes.
-DEFOM_WINOGRAD_CLONES
-void input_transform_row(const float* plane, const Geometry& g, int64_t ty, float* V, int64_t fs,
-                         float* phases, float* rowt) {
-  // 6-wide tiles at a stride of 4 overlap the next tile: one phase entry more.
-  load_phases(plane, g, ty, kIn, 1, g.tw + 1, phases);
-  tile_row_to_planes<kIn, apply_bt>(phases, g.tw + 1, g.tw, rowt, V, fs);
-}
-
-// One (output channel, tile row) of the output transform: y = A^T M A (+ bias) for the row's
-// tiles, cropped to H x W.
-DEFOM_WINOGRAD_CLONES
-void output_transform_row(const float* M, int64_t fs, const Geometry& g, int64_t ty, float bias,
-                          float* plane, float* s, float* o) {
-  const int64_t tw = g.tw;
-  for (int64_t k1 = 0; k1 < kIn; ++k1) {  // along the columns of each frequency row
-    const float* m[6];
-    float* out[4];
-    for (int k2 = 0; k2 < 6; ++k2) m[k2] = M + (k1 * kIn + k2) * fs;
-    for (int i2 = 0; i2 < 4; ++i2) out[i2] = s + (k1 * kTile + i2) * tw;
-    apply_at(m, out, tw);
-  }
-  for (int64_t i2 = 0; i2 < kTile; ++i2) {  // along the rows
-    const float* m[6];
-    float* out[4];
-    for (int k1 = 0; k1 < 6; ++k1) m[k1] = s + (k1 * kTile + i2) * tw;
-    for (int i1 = 0; i1 < 4; ++i1) out[i1] = o + (i1 * kTile + i2) * tw;
-    apply_at(m, out, tw);
-  }
-  const int64_t full = g.W / kTile;
-  for (int64_t i1 = 0; i1 < kTile; ++i1) {
-    const int64_t yy = kTile * ty + i1;
-    if (yy >= g.H) break;
-    float* row = plane + yy * g.W;
-    const float* o0 = o + (i1 * kTile) * tw;
-    for (int64_t t = 0; t < full; ++t) {
-      for (int64_t i2 = 0; i2 < kTile; ++i2) row[kTile * t + i2] = o0[i2 * tw + t] + bias;
-    }
-    for (int64_t xx = full * kTile; xx < g.W; ++xx) {
-      row[xx] = o0[(xx % kTile) * tw + xx / kTile] + bias;
-    }
-  }
-}
-
-// One (output channel, tile row) of the output transform's adjoint: dM[f][co][j] = (A g A^T)[f]
-// for the 4x4 tile g of gy (zero outside the image).
-DEFOM_WINOGRAD_CLONES
-void output_adjoint_row(const float* plane, const Geometry& g, int64_t ty, float* dM, int64_t fs,
-                        float* phases, float* rowt) {
-  load_phases(plane, g, ty, kTile, 0, g.tw, phases);
-  tile_row_to_planes<kTile, apply_a>(phases, g.tw, g.tw, rowt, dM, fs);
-}
 
 // Runs fn(channel, tile row, thread scratch) over channels x the chunk's tile rows in parallel.
 template <typename Fn>
@@ -223,41 +58,40 @@ void for_rows(int64_t channels, const Chunk& ch, int64_t scratch, const Fn& fn) 
 // V (36, C, tiles) of chunk `ch` of x: the product's right factors.
 void transform_input(const torch::Tensor& x, const Geometry& g, const Chunk& ch,
                      const torch::Tensor& V) {
+  const auto& tf = winograd::transforms(winograd::transforms_path());
   const int64_t C = x.size(1), tw = g.tw, fs = V.stride(0), cs = V.stride(1);
   const float* X = x.data_ptr<float>();
   float* v = V.data_ptr<float>();
-  const int64_t phase_len = kIn * kTile * (tw + 1);
-  for_rows(C, ch, phase_len + kIn * kIn * tw, [&](int64_t c, int64_t r, float* buf) {
+  for_rows(C, ch, winograd::input_row_scratch(g), [&](int64_t c, int64_t r, float* buf) {
     const float* plane = X + ((r / g.th) * C + c) * g.H * g.W;
-    input_transform_row(plane, g, r % g.th, v + c * cs + (r - ch.r0) * tw, fs, buf,
-                        buf + phase_len);
+    tf.input_row(plane, g, r % g.th, v + c * cs + (r - ch.r0) * tw, fs, buf);
   });
 }
 
 // dM (36, Co, tiles) of chunk `ch` of gy.
 void adjoint_output(const torch::Tensor& gy, const Geometry& g, const Chunk& ch,
                     const torch::Tensor& dM) {
+  const auto& tf = winograd::transforms(winograd::transforms_path());
   const int64_t Co = gy.size(1), tw = g.tw, fs = dM.stride(0), cs = dM.stride(1);
   const float* G = gy.data_ptr<float>();
   float* m = dM.data_ptr<float>();
-  const int64_t phase_len = kTile * kTile * tw;
-  for_rows(Co, ch, phase_len + kTile * kIn * tw, [&](int64_t co, int64_t r, float* buf) {
+  for_rows(Co, ch, winograd::output_adjoint_row_scratch(g), [&](int64_t co, int64_t r, float* buf) {
     const float* plane = G + ((r / g.th) * Co + co) * g.H * g.W;
-    output_adjoint_row(plane, g, r % g.th, m + co * cs + (r - ch.r0) * tw, fs, buf,
-                       buf + phase_len);
+    tf.output_adjoint_row(plane, g, r % g.th, m + co * cs + (r - ch.r0) * tw, fs, buf);
   });
 }
 
 // Chunk `ch` of y from M (36, Co, tiles).
 void transform_output(const torch::Tensor& M, const Geometry& g, const Chunk& ch, const float* bias,
                       const torch::Tensor& y) {
+  const auto& tf = winograd::transforms(winograd::transforms_path());
   const int64_t Co = y.size(1), tw = g.tw, fs = M.stride(0), cs = M.stride(1);
   const float* m = M.data_ptr<float>();
   float* Y = y.data_ptr<float>();
-  for_rows(Co, ch, (kIn + kTile) * kTile * tw, [&](int64_t co, int64_t r, float* buf) {
+  for_rows(Co, ch, winograd::output_row_scratch(g), [&](int64_t co, int64_t r, float* buf) {
     float* plane = Y + ((r / g.th) * Co + co) * g.H * g.W;
-    output_transform_row(m + co * cs + (r - ch.r0) * tw, fs, g, r % g.th, bias ? bias[co] : 0.f,
-                         plane, buf, buf + kIn * kTile * tw);
+    tf.output_row(m + co * cs + (r - ch.r0) * tw, fs, g, r % g.th, bias ? bias[co] : 0.f, plane,
+                  buf);
   });
 }
 

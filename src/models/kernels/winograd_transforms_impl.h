@@ -1,0 +1,199 @@
+// The Winograd tile transforms' code (winograd_transforms.h), included once by each
+// winograd_transforms_<level>.cpp, which compiles it with that level's flags and names the
+// namespace DEFOM_WINOGRAD_LEVEL. Everything here has internal linkage and calls no library
+// template: a function the linker could merge across the three files might run another level's
+// instructions.
+#ifndef DEFOM_WINOGRAD_LEVEL
+#error "define DEFOM_WINOGRAD_LEVEL before including winograd_transforms_impl.h"
+#endif
+
+#include "models/kernels/winograd_transforms.h"
+
+namespace defom::models::winograd::DEFOM_WINOGRAD_LEVEL {
+namespace {
+
+inline int64_t lo(int64_t a, int64_t b) { return a < b ? a : b; }
+inline int64_t hi(int64_t a, int64_t b) { return a < b ? b : a; }
+
+inline void zero(float* p, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) p[i] = 0.f;
+}
+
+// out[k][t] = f(in[0][t], ..., in[NI-1][t])[k] for t < n: one transform step along a row of n
+// tiles. Inputs and outputs never overlap (ivdep: vectorised without overlap checks).
+template <int NI, int NO, typename F>
+inline void map_rows(const float* const (&in)[NI], float* const (&out)[NO], int64_t n, F f) {
+#pragma GCC ivdep
+  for (int64_t t = 0; t < n; ++t) {
+    float v[NI], r[NO];
+    for (int i = 0; i < NI; ++i) v[i] = in[i][t];
+    f(v, r);
+    for (int k = 0; k < NO; ++k) out[k][t] = r[k];
+  }
+}
+
+// B^T applied to 6-vectors: out[k] = sum_j BT[k][j] d_j with B^T = [4 0 -5 0 1 0;
+// 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0; 0 4 0 -5 0 1] (Lavin and Gray's
+// F(4x4, 3x3)).
+inline void apply_bt(const float* const (&d)[6], float* const (&out)[6], int64_t n) {
+  map_rows(d, out, n, [](const float* v, float* o) {
+    o[0] = 4.f * v[0] - 5.f * v[2] + v[4];
+    o[1] = -4.f * (v[1] + v[2]) + v[3] + v[4];
+    o[2] = 4.f * (v[1] - v[2]) - v[3] + v[4];
+    o[3] = 2.f * (v[3] - v[1]) - v[2] + v[4];
+    o[4] = 2.f * (v[1] - v[3]) - v[2] + v[4];
+    o[5] = 4.f * v[1] - 5.f * v[3] + v[5];
+  });
+}
+
+// A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]: 6 rows in, 4 out.
+inline void apply_at(const float* const (&m)[6], float* const (&out)[4], int64_t n) {
+  map_rows(m, out, n, [](const float* v, float* o) {
+    const float a = v[1] + v[2], b = v[1] - v[2], c = v[3] + v[4], e = v[3] - v[4];
+    o[0] = v[0] + a + c;
+    o[1] = b + 2.f * e;
+    o[2] = a + 4.f * c;
+    o[3] = b + 8.f * e + v[5];
+  });
+}
+
+// A (6x4), the adjoint of A^T: 4 rows in, 6 out.
+inline void apply_a(const float* const (&g)[4], float* const (&out)[6], int64_t n) {
+  map_rows(g, out, n, [](const float* v, float* o) {
+    const float s = v[0] + v[2], d = v[1] + v[3], s4 = v[0] + 4.f * v[2],
+                d8 = 2.f * v[1] + 8.f * v[3];
+    o[0] = v[0];
+    o[1] = s + d;
+    o[2] = s - d;
+    o[3] = s4 + d8;
+    o[4] = s4 - d8;
+    o[5] = v[3];
+  });
+}
+
+// Tile row `ty` of one plane, deinterleaved: row r (image row 4 ty + r - offset) split into
+// phases ph[r][q][t] = row[4 t + q - offset] for t < tiles, zero outside the image. The tiles
+// whose four taps are all inside the row take a loop of four interleaved loads, which the
+// compiler vectorises (a strided gather one float at a time was most of the input transform).
+inline void load_phases(const float* plane, const Geometry& g, int64_t ty, int64_t rows,
+                        int64_t offset, int64_t tiles, float* buf) {
+  const int64_t inner_lo = lo(tiles, (offset + kTile - 1) / kTile);
+  const int64_t inner_hi = hi(inner_lo, lo(tiles, (g.W + offset) / kTile));
+  for (int64_t r = 0; r < rows; ++r) {
+    const int64_t y = kTile * ty + r - offset;
+    float* ph = buf + r * kTile * tiles;
+    if (y < 0 || y >= g.H) {
+      zero(ph, kTile * tiles);
+      continue;
+    }
+    const float* row = plane + y * g.W;
+    const auto edge = [&](int64_t t) {
+      for (int64_t q = 0; q < kTile; ++q) {
+        const int64_t x = kTile * t + q - offset;
+        ph[q * tiles + t] = (x >= 0 && x < g.W) ? row[x] : 0.f;
+      }
+    };
+    for (int64_t t = 0; t < inner_lo; ++t) edge(t);
+    const float* __restrict src = row - offset;
+    float* __restrict p0 = ph;
+    float* __restrict p1 = ph + tiles;
+    float* __restrict p2 = ph + 2 * tiles;
+    float* __restrict p3 = ph + 3 * tiles;
+    for (int64_t t = inner_lo; t < inner_hi; ++t) {
+      p0[t] = src[kTile * t];
+      p1[t] = src[kTile * t + 1];
+      p2[t] = src[kTile * t + 2];
+      p3[t] = src[kTile * t + 3];
+    }
+    for (int64_t t = inner_hi; t < tiles; ++t) edge(t);
+  }
+}
+
+// The separable transform of one row of tiles into the 36 frequency planes (planes[f * fs + j]
+// for tile j): `apply` along each of the NI deinterleaved input rows, then along the columns.
+// Tap i of a tile is phase i % 4 at tile t + i / 4 (len: a phase's length).
+template <int NI, void (*Apply)(const float* const (&)[NI], float* const (&)[6], int64_t)>
+inline void tile_row_to_planes(const float* phases, int64_t len, int64_t tw, float* rowt,
+                               float* planes, int64_t fs) {
+  for (int64_t r = 0; r < NI; ++r) {  // along each row
+    const float* ph = phases + r * kTile * len;
+    const float* d[NI];
+    for (int i = 0; i < NI; ++i) d[i] = ph + (i % kTile) * len + i / kTile;
+    float* out[6];
+    for (int k = 0; k < 6; ++k) out[k] = rowt + (r * kIn + k) * tw;
+    Apply(d, out, tw);
+  }
+  for (int64_t k2 = 0; k2 < kIn; ++k2) {  // along the columns
+    const float* d[NI];
+    float* out[6];
+    for (int r = 0; r < NI; ++r) d[r] = rowt + (r * kIn + k2) * tw;
+    for (int k1 = 0; k1 < 6; ++k1) out[k1] = planes + (k1 * kIn + k2) * fs;
+    Apply(d, out, tw);
+  }
+}
+
+void input_row(const float* plane, const Geometry& g, int64_t ty, float* V, int64_t fs,
+               float* scratch) {
+  // 6-wide tiles at a stride of 4 overlap the next tile: one phase entry more.
+  float* phases = scratch;
+  float* rowt = scratch + kIn * kTile * (g.tw + 1);
+  load_phases(plane, g, ty, kIn, 1, g.tw + 1, phases);
+  tile_row_to_planes<kIn, apply_bt>(phases, g.tw + 1, g.tw, rowt, V, fs);
+}
+
+void output_row(const float* M, int64_t fs, const Geometry& g, int64_t ty, float bias, float* plane,
+                float* scratch) {
+  const int64_t tw = g.tw;
+  float* s = scratch;
+  float* o = scratch + kIn * kTile * tw;
+  for (int64_t k1 = 0; k1 < kIn; ++k1) {  // along the columns of each frequency row
+    const float* m[6];
+    float* out[4];
+    for (int k2 = 0; k2 < 6; ++k2) m[k2] = M + (k1 * kIn + k2) * fs;
+    for (int i2 = 0; i2 < 4; ++i2) out[i2] = s + (k1 * kTile + i2) * tw;
+    apply_at(m, out, tw);
+  }
+  for (int64_t i2 = 0; i2 < kTile; ++i2) {  // along the rows
+    const float* m[6];
+    float* out[4];
+    for (int k1 = 0; k1 < 6; ++k1) m[k1] = s + (k1 * kTile + i2) * tw;
+    for (int i1 = 0; i1 < 4; ++i1) out[i1] = o + (i1 * kTile + i2) * tw;
+    apply_at(m, out, tw);
+  }
+  const int64_t full = g.W / kTile;
+  for (int64_t i1 = 0; i1 < kTile; ++i1) {
+    const int64_t yy = kTile * ty + i1;
+    if (yy >= g.H) break;
+    float* row = plane + yy * g.W;
+    const float* o0 = o + (i1 * kTile) * tw;
+    // Four interleaved stores per tile (vectorised, as the loads of load_phases).
+    float* __restrict dst = row;
+    const float* __restrict q0 = o0;
+    const float* __restrict q1 = o0 + tw;
+    const float* __restrict q2 = o0 + 2 * tw;
+    const float* __restrict q3 = o0 + 3 * tw;
+    for (int64_t t = 0; t < full; ++t) {
+      dst[kTile * t] = q0[t] + bias;
+      dst[kTile * t + 1] = q1[t] + bias;
+      dst[kTile * t + 2] = q2[t] + bias;
+      dst[kTile * t + 3] = q3[t] + bias;
+    }
+    for (int64_t xx = full * kTile; xx < g.W; ++xx) {
+      row[xx] = o0[(xx % kTile) * tw + xx / kTile] + bias;
+    }
+  }
+}
+
+void output_adjoint_row(const float* plane, const Geometry& g, int64_t ty, float* dM, int64_t fs,
+                        float* scratch) {
+  float* phases = scratch;
+  float* rowt = scratch + kTile * kTile * g.tw;
+  load_phases(plane, g, ty, kTile, 0, g.tw, phases);
+  tile_row_to_planes<kTile, apply_a>(phases, g.tw, g.tw, rowt, dM, fs);
+}
+
+}  // namespace
+
+const Transforms kTable = {input_row, output_row, output_adjoint_row};
+
+}  // namespace defom::models::winograd::DEFOM_WINOGRAD_LEVEL
