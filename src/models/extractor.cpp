@@ -84,7 +84,7 @@ ResidualBlockImpl::ResidualBlockImpl(int64_t in, int64_t planes, const std::stri
 
 torch::Tensor ResidualBlockImpl::forward(const torch::Tensor& x) {
   // The 3x3 stride-1 convolutions take Winograd under model.winograd where it is measured
-  // faster (conv_forward); layer1's 64-channel ones stay direct.
+  // faster (conv_forward: winograd_is_faster).
   auto y = norm_act(norm1, conv_forward(*conv1, x), true);
   y = norm_act(norm2, conv_forward(*conv2, y), true);
   // downsample = Sequential(conv 1x1, norm3): the same computation through norm_act.

@@ -51,6 +51,12 @@ void count_op(const at::RecordFunction& fn) {
       const int64_t ow = (in[3] + 2 * pw - dw * (kw - 1) - 1) / sw + 1;
       g_flops += 2.0 * in[0] * w[0] * oh * ow * (in[1] / groups) * kh * kw;
     }
+  } else if (name == "defom::winograd_conv3x3" && inputs.size() >= 2) {
+    // Counted as the direct 3x3 convolution it computes (stride 1, padding 1), so that GFLOP/s
+    // compare across the two paths.
+    const auto in = inputs[0].toTensor().sizes();
+    const auto w = inputs[1].toTensor().sizes();
+    if (in.size() == 4 && w.size() == 4) g_flops += 2.0 * in[0] * w[0] * in[2] * in[3] * in[1] * 9;
   } else if ((name == "aten::mm" || name == "aten::addmm") && inputs.size() >= 2) {
     const size_t a = name == "aten::mm" ? 0 : 1;
     const auto x = inputs[a].toTensor().sizes(), y = inputs[a + 1].toTensor().sizes();

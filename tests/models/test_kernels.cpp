@@ -166,11 +166,12 @@ struct NormCase {
   std::string norm;
   bool relu;
   torch::ScalarType dtype;
+  bool channels_last = true;  // else NCHW (the Winograd model's layout)
 };
 
 class NormActKernel : public ::testing::TestWithParam<NormCase> {};
 
-TEST_P(NormActKernel, ChannelsLastFastPathMatchesATen) {
+TEST_P(NormActKernel, FastPathMatchesATen) {
   const auto c = GetParam();
   KernelsScope kernels(KernelChoice::kAuto);
   torch::manual_seed(5);
@@ -183,7 +184,9 @@ TEST_P(NormActKernel, ChannelsLastFastPathMatchesATen) {
     bn->bias.uniform_(-0.5, 0.5);
     bn->eval();
   }
-  auto x = (torch::randn({2, 24, 9, 13}) * 3 + 1).contiguous(torch::MemoryFormat::ChannelsLast);
+  const auto format =
+      c.channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+  auto x = (torch::randn({2, 24, 9, 13}) * 3 + 1).contiguous(format);
   torch::Tensor expected;
   {
     torch::NoGradGuard ng;
@@ -207,7 +210,7 @@ TEST_P(NormActKernel, ChannelsLastFastPathMatchesATen) {
   }
   auto got = defom::models::norm_act(norm, input, c.relu);
   EXPECT_EQ(got.data_ptr(), input.data_ptr()) << "not the in-place kernel";
-  EXPECT_TRUE(got.is_contiguous(torch::MemoryFormat::ChannelsLast));
+  EXPECT_TRUE(got.is_contiguous(format));
   EXPECT_EQ(got.scalar_type(), c.dtype);
   // bf16 output rounding: half an ulp, 2^-9 relative.
   const double tol =
@@ -221,10 +224,16 @@ INSTANTIATE_TEST_SUITE_P(Norms, NormActKernel,
                                            NormCase{"batch", true, torch::kFloat32},
                                            NormCase{"batch", false, torch::kFloat32},
                                            NormCase{"instance", true, torch::kBFloat16},
-                                           NormCase{"batch", false, torch::kBFloat16}),
+                                           NormCase{"batch", false, torch::kBFloat16},
+                                           NormCase{"instance", true, torch::kFloat32, false},
+                                           NormCase{"instance", false, torch::kFloat32, false},
+                                           NormCase{"batch", true, torch::kFloat32, false},
+                                           NormCase{"batch", false, torch::kFloat32, false},
+                                           NormCase{"instance", true, torch::kBFloat16, false}),
                          [](const auto& info) {
                            return info.param.norm + (info.param.relu ? "Relu" : "") +
-                                  (info.param.dtype == torch::kBFloat16 ? "Bf16" : "Fp32");
+                                  (info.param.dtype == torch::kBFloat16 ? "Bf16" : "Fp32") +
+                                  (info.param.channels_last ? "" : "Nchw");
                          });
 
 }  // namespace

@@ -135,7 +135,7 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
   // The channel threshold, on the input and on the output side.
   const int64_t channels = winograd_min_channels();
   EXPECT_EQ(channels, host_has(Isa::kAvx512Core) && winograd_products() == WinogradProducts::kOneDnn
-                          ? 64
+                          ? 32
                           : 96);
   const int64_t below = channels - 1;
   EXPECT_FALSE(

@@ -79,6 +79,52 @@ void instance_stats_cl(const T* x, int64_t B, int64_t HW, int64_t C, double eps,
   }
 }
 
+// The same two steps on an NCHW (B, C, H, W) buffer, one (sample, channel) plane at a time:
+// y = x * scale + shift (then ReLU) in place, scale/shift per plane (instance norm) or per
+// channel (batch norm).
+template <typename T>
+void affine_act_nchw(T* x, int64_t B, int64_t C, int64_t HW, const std::vector<float>& scale,
+                     const std::vector<float>& shift, bool per_sample, bool relu) {
+  at::parallel_for(0, B * C, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t bc = begin; bc < end; ++bc) {
+      const int64_t k = per_sample ? bc : bc % C;
+      const float sc = scale[k], sh = shift[k];
+      T* px = x + bc * HW;
+      if (relu) {
+        for (int64_t p = 0; p < HW; ++p)
+          px[p] = static_cast<T>(std::max(static_cast<float>(px[p]) * sc + sh, 0.f));
+      } else {
+        for (int64_t p = 0; p < HW; ++p)
+          px[p] = static_cast<T>(static_cast<float>(px[p]) * sc + sh);
+      }
+    }
+  });
+}
+
+// Per-plane mean and 1/sqrt(biased var + eps), accumulated in double as instance_stats_cl.
+template <typename T>
+void instance_stats_nchw(const T* x, int64_t B, int64_t C, int64_t HW, double eps,
+                         std::vector<float>& scale, std::vector<float>& shift) {
+  scale.assign(static_cast<size_t>(B * C), 0.f);
+  shift.assign(static_cast<size_t>(B * C), 0.f);
+  at::parallel_for(0, B * C, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t bc = begin; bc < end; ++bc) {
+      const T* px = x + bc * HW;
+      double s = 0, q = 0;
+      for (int64_t p = 0; p < HW; ++p) {
+        const double v = static_cast<float>(px[p]);
+        s += v;
+        q += v * v;
+      }
+      const double mean = s / static_cast<double>(HW);
+      const double var = std::max(q / static_cast<double>(HW) - mean * mean, 0.0);
+      const double rstd = 1.0 / std::sqrt(var + eps);
+      scale[bc] = static_cast<float>(rstd);
+      shift[bc] = static_cast<float>(-mean * rstd);
+    }
+  });
+}
+
 }  // namespace
 
 Norm::Norm(nn::AnyModule module)
@@ -89,7 +135,7 @@ Norm::Norm(nn::AnyModule module)
 KernelPath norm_act_path(const Norm& norm, const torch::Tensor& x) {
   const bool fast = kernel_choice() != KernelChoice::kAten && x.dim() == 4 &&
                     (x.scalar_type() == torch::kFloat32 || x.scalar_type() == torch::kBFloat16) &&
-                    x.is_contiguous(torch::MemoryFormat::ChannelsLast) &&
+                    (x.is_contiguous(torch::MemoryFormat::ChannelsLast) || x.is_contiguous()) &&
                     !(torch::GradMode::is_enabled() && x.requires_grad());
   auto* in = norm.instance();
   auto* bn = norm.batch();
@@ -110,14 +156,23 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
     return relu ? torch::relu(y) : y;
   }
   const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
+  // A tensor that is both (H = W = 1, or C = 1) is the same buffer either way.
+  const bool cl = x.is_contiguous(torch::MemoryFormat::ChannelsLast);
   std::vector<float> scale, shift;
   const bool bf16 = x.scalar_type() == torch::kBFloat16;
-  if (fast_in) {
+  const auto stats = [&](auto* data) {
     const double eps = in->options.eps();
-    if (bf16) {
-      instance_stats_cl(x.data_ptr<at::BFloat16>(), B, HW, C, eps, scale, shift);
+    if (cl) {
+      instance_stats_cl(data, B, HW, C, eps, scale, shift);
     } else {
-      instance_stats_cl(x.data_ptr<float>(), B, HW, C, eps, scale, shift);
+      instance_stats_nchw(data, B, C, HW, eps, scale, shift);
+    }
+  };
+  if (fast_in) {
+    if (bf16) {
+      stats(x.data_ptr<at::BFloat16>());
+    } else {
+      stats(x.data_ptr<float>());
     }
   } else {
     // Eval-mode batch norm is an affine map per channel.
@@ -130,10 +185,17 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
     scale.assign(sc.data_ptr<float>(), sc.data_ptr<float>() + C);
     shift.assign(sh.data_ptr<float>(), sh.data_ptr<float>() + C);
   }
+  const auto apply = [&](auto* data) {
+    if (cl) {
+      affine_act_cl(data, B, HW, C, scale, shift, fast_in, relu);
+    } else {
+      affine_act_nchw(data, B, C, HW, scale, shift, fast_in, relu);
+    }
+  };
   if (bf16) {
-    affine_act_cl(x.data_ptr<at::BFloat16>(), B, HW, C, scale, shift, fast_in, relu);
+    apply(x.data_ptr<at::BFloat16>());
   } else {
-    affine_act_cl(x.data_ptr<float>(), B, HW, C, scale, shift, fast_in, relu);
+    apply(x.data_ptr<float>());
   }
   return x;
 }

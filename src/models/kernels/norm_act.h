@@ -1,5 +1,5 @@
 // The encoders' normalisation + ReLU (models/extractor.cpp) as one hand-written CPU kernel for
-// channels-last inference.
+// inference, channels-last or NCHW.
 #pragma once
 
 #include <torch/torch.h>
@@ -30,11 +30,12 @@ class Norm {
   SyncBatchNorm2dImpl* batch_ = nullptr;
 };
 
-// norm(x) followed by a ReLU when `relu`. Without autograd, on a channels-last float32 or bf16
-// tensor and an instance norm (no affine, no running statistics) or an eval-mode batch norm
-// (SyncBatchNorm2d with running statistics and affine), this runs a fused kernel that
+// norm(x) followed by a ReLU when `relu`. Without autograd, on a channels-last or NCHW-contiguous
+// float32 or bf16 tensor and an instance norm (no affine, no running statistics) or an eval-mode
+// batch norm (SyncBatchNorm2d with running statistics and affine), this runs a fused kernel that
 // overwrites x (the callers pass fresh convolution outputs): ATen's instance norm returns NCHW
-// from channels-last input, which made every following convolution reorder its input.
+// from channels-last input, which made every following convolution reorder its input; in NCHW
+// the fused pass saves ATen's separate output and ReLU passes over full-resolution maps.
 // Otherwise (or under kernel_choice() aten) the module's own forward (ATen), then torch::relu.
 torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu);
 

@@ -263,7 +263,7 @@ namespace {
 bool avx512_with_onednn_products() { return host_has(Isa::kAvx512Core) && products_on_onednn(); }
 }  // namespace
 
-int64_t winograd_min_channels() { return avx512_with_onednn_products() ? 64 : 96; }
+int64_t winograd_min_channels() { return avx512_with_onednn_products() ? 32 : 96; }
 int64_t winograd_min_tiles() { return avx512_with_onednn_products() ? 64 : 128; }
 
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w) {

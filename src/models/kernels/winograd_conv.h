@@ -23,9 +23,9 @@ bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w);
 // narrow or small ones; where they break even depends on the CPU (`defom_bench --conv3x3` times
 // the model's shapes both ways: docs/performance.md).
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w);
-// 96 channels and 128 tiles as timed on AVX2 with the products on ATen's bmm; with AVX-512 and
-// the products on oneDNN, 64 channels (64 -> 64: 1.3-1.5x forward + backward; 48 -> 48: 0.75x)
-// and 64 tiles (256 -> 256 at 64 tiles: 1.2-1.4x).
+// 96 channels and 128 tiles as timed on AVX2 with the products on ATen's bmm; with AVX-512, the
+// products on oneDNN and the AVX-512 transforms, 32 channels (forward + backward at 128x256,
+// batch 2: 32 -> 32 1.4x, 48 -> 48 1.6x) and 64 tiles (256 -> 256 at 64 tiles: 1.4x).
 int64_t winograd_min_channels();
 int64_t winograd_min_tiles();
 
