@@ -75,7 +75,7 @@ TEST(Bench, StageRangesAccountForTheForward) {
 // here; the benchmark's own list is checked for the layers it must hold.
 TEST(Bench, Conv3x3TableNamesWhatWinogradTakes) {
   const std::vector<std::array<int64_t, 5>> shapes = {
-      {1, 48, 48, 32, 64}, {1, 128, 128, 32, 64}, {1, 96, 96, 4, 8}};
+      {1, 16, 16, 32, 64}, {1, 128, 128, 32, 64}, {1, 96, 96, 4, 8}};
   std::ostringstream log;
   const auto rows = run::run_conv3x3_benchmark(shapes, 1, log);
   const std::string text = log.str();
@@ -92,7 +92,7 @@ TEST(Bench, Conv3x3TableNamesWhatWinogradTakes) {
                             std::to_string(t.W) + " | ";
     EXPECT_NE(text.find(row), std::string::npos) << row << "\n" << text;
   }
-  EXPECT_FALSE(rows[0].chosen);  // 48 channels stay direct
+  EXPECT_FALSE(rows[0].chosen);  // 16 channels stay direct on every CPU kind
   EXPECT_TRUE(rows[1].chosen);   // 128 channels, 128 tiles: Winograd on every CPU kind
   EXPECT_FALSE(rows[2].chosen);  // 2 tiles
   // The training step's shapes: the full-resolution 64-channel encoder layer and a GRU's.
