@@ -38,8 +38,19 @@ void affine_act_cl(T* x, int64_t B, int64_t HW, int64_t C, const std::vector<flo
   });
 }
 
-// Per-(sample, channel) mean and 1/sqrt(biased var + eps) of a channels-last buffer, accumulated
-// in double (one pass; E[x^2] - E[x]^2 is exact enough in double at these sizes).
+// scale = 1/sqrt(biased var + eps), shift = -mean * scale from the sum s and the sum of squares q
+// of n values (in double: E[x^2] - E[x]^2 is exact enough at these sizes).
+inline void set_normalisation(double s, double q, int64_t n, double eps, float& scale,
+                              float& shift) {
+  const double mean = s / static_cast<double>(n);
+  const double var = std::max(q / static_cast<double>(n) - mean * mean, 0.0);
+  const double rstd = 1.0 / std::sqrt(var + eps);
+  scale = static_cast<float>(rstd);
+  shift = static_cast<float>(-mean * rstd);
+}
+
+// Per-(sample, channel) set_normalisation of a channels-last buffer, accumulated in double in one
+// pass.
 template <typename T>
 void instance_stats_cl(const T* x, int64_t B, int64_t HW, int64_t C, double eps,
                        std::vector<float>& scale, std::vector<float>& shift) {
@@ -70,11 +81,7 @@ void instance_stats_cl(const T* x, int64_t B, int64_t HW, int64_t C, double eps,
         s += sums[((b * chunks + k) * 2) * C + c];
         q += sums[((b * chunks + k) * 2 + 1) * C + c];
       }
-      const double mean = s / static_cast<double>(HW);
-      const double var = std::max(q / static_cast<double>(HW) - mean * mean, 0.0);
-      const double rstd = 1.0 / std::sqrt(var + eps);
-      scale[b * C + c] = static_cast<float>(rstd);
-      shift[b * C + c] = static_cast<float>(-mean * rstd);
+      set_normalisation(s, q, HW, eps, scale[b * C + c], shift[b * C + c]);
     }
   }
 }
@@ -101,7 +108,7 @@ void affine_act_nchw(T* x, int64_t B, int64_t C, int64_t HW, const std::vector<f
   });
 }
 
-// Per-plane mean and 1/sqrt(biased var + eps), accumulated in double as instance_stats_cl.
+// Per-plane set_normalisation of an NCHW buffer, accumulated as instance_stats_cl.
 template <typename T>
 void instance_stats_nchw(const T* x, int64_t B, int64_t C, int64_t HW, double eps,
                          std::vector<float>& scale, std::vector<float>& shift) {
@@ -116,11 +123,7 @@ void instance_stats_nchw(const T* x, int64_t B, int64_t C, int64_t HW, double ep
         s += v;
         q += v * v;
       }
-      const double mean = s / static_cast<double>(HW);
-      const double var = std::max(q / static_cast<double>(HW) - mean * mean, 0.0);
-      const double rstd = 1.0 / std::sqrt(var + eps);
-      scale[bc] = static_cast<float>(rstd);
-      shift[bc] = static_cast<float>(-mean * rstd);
+      set_normalisation(s, q, HW, eps, scale[bc], shift[bc]);
     }
   });
 }
@@ -159,22 +162,7 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
   // A tensor that is both (H = W = 1, or C = 1) is the same buffer either way.
   const bool cl = x.is_contiguous(torch::MemoryFormat::ChannelsLast);
   std::vector<float> scale, shift;
-  const bool bf16 = x.scalar_type() == torch::kBFloat16;
-  const auto stats = [&](auto* data) {
-    const double eps = in->options.eps();
-    if (cl) {
-      instance_stats_cl(data, B, HW, C, eps, scale, shift);
-    } else {
-      instance_stats_nchw(data, B, C, HW, eps, scale, shift);
-    }
-  };
-  if (fast_in) {
-    if (bf16) {
-      stats(x.data_ptr<at::BFloat16>());
-    } else {
-      stats(x.data_ptr<float>());
-    }
-  } else {
+  if (!fast_in) {
     // Eval-mode batch norm is an affine map per channel.
     auto rstd = torch::rsqrt(bn->running_var.to(torch::kFloat64) + bn->options.eps());
     auto sc = (bn->weight.to(torch::kFloat64) * rstd).to(torch::kFloat32).contiguous();
@@ -185,17 +173,26 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
     scale.assign(sc.data_ptr<float>(), sc.data_ptr<float>() + C);
     shift.assign(sh.data_ptr<float>(), sh.data_ptr<float>() + C);
   }
-  const auto apply = [&](auto* data) {
+  // Instance norm: the statistics first; then the affine map (+ ReLU) in place.
+  const auto fused = [&](auto* data) {
+    if (fast_in) {
+      const double eps = in->options.eps();
+      if (cl) {
+        instance_stats_cl(data, B, HW, C, eps, scale, shift);
+      } else {
+        instance_stats_nchw(data, B, C, HW, eps, scale, shift);
+      }
+    }
     if (cl) {
       affine_act_cl(data, B, HW, C, scale, shift, fast_in, relu);
     } else {
       affine_act_nchw(data, B, C, HW, scale, shift, fast_in, relu);
     }
   };
-  if (bf16) {
-    apply(x.data_ptr<at::BFloat16>());
+  if (x.scalar_type() == torch::kBFloat16) {
+    fused(x.data_ptr<at::BFloat16>());
   } else {
-    apply(x.data_ptr<float>());
+    fused(x.data_ptr<float>());
   }
   return x;
 }
