@@ -124,3 +124,16 @@ TEST(Bench, OperatorProfileListsTheWinogradConvolution) {
             std::string::npos)
       << text;
 }
+
+// A Winograd convolution counts as the direct convolution it computes (plus the small product
+// that transforms its filters), so GFLOP/s compare across the two paths.
+TEST(Bench, CountsAWinogradConvolutionAsItsDirectEquivalent) {
+  torch::NoGradGuard ng;
+  const auto x = torch::randn({1, 64, 16, 32});
+  const auto w = torch::randn({48, 64, 3, 3});
+  const double direct = run::count_gflop([&] { torch::conv2d(x, w, {}, 1, 1); });
+  EXPECT_DOUBLE_EQ(direct, 2.0 * 48 * 16 * 32 * 64 * 9 / 1e9);
+  const double filter_transform = 2.0 * 36 * 9 * 48 * 64 / 1e9;  // (36 x 9) (9 x Co C)
+  const double winograd = run::count_gflop([&] { models::conv3x3_winograd(x, w, {}); });
+  EXPECT_NEAR(winograd, direct + filter_transform, 1e-12);
+}
