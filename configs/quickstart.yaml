@@ -22,7 +22,7 @@ train:
   lr: 5.0e-4
   image_size: [64, 128]
   train_iters: 6
-  channels_last: auto     # channels-last where it is the faster layout (AVX-512), NCHW elsewhere
+  channels_last: auto     # the faster layout here: NCHW with Winograd (model.winograd auto) in fp32
   num_workers: 2
   log_freq: 50
   save_latest_ckpt_freq: 100

@@ -23,7 +23,7 @@ model:
   # Depth Anything V2 weights, where the reference's scripts/download_dav2.sh puts them.
   dav2_checkpoint: checkpoints/depth_anything_v2_vits.pth
   precision: fp32
-  winograd: false  # true: the encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3), faster
+  winograd: auto  # 3x3 convolutions by Winograd F(4x4, 3x3) where faster; false: direct, as the reference
 train:
   name: defomstereo_vits_sceneflow
   batch_size: 8

@@ -17,7 +17,7 @@ train:
   num_steps: 300
   image_size: [64, 128]
   train_iters: 10
-  channels_last: auto   # the faster layout on the running CPU (the parity default is false, NCHW)
+  channels_last: auto   # the faster layout on the running CPU for the model (default false, NCHW)
   num_workers: 2
   log_freq: 50
   save_ckpt_freq: 100000

@@ -292,7 +292,8 @@ Dav2DepthPredictor::Dav2DepthPredictor(const ModelConfig& cfg, const infer::Pred
     weights_ = cfg.dav2_checkpoint;
   }
   model_->eval();
-  if (models::channels_last_is_faster()) model_->to_channels_last();  // as Predictor
+  // The faster layout here for its convolutions (DAv2 runs none by Winograd).
+  if (models::channels_last_is_faster()) model_->to_channels_last();
 }
 
 torch::Tensor Dav2DepthPredictor::predict(const torch::Tensor& left,

@@ -27,9 +27,9 @@ Predictor::Predictor(const Config& cfg, const PredictorOptions& opts)
         "no weights: pass --ckpt FILE (a DEFOM-Stereo checkpoint) or --fill-deterministic");
   }
   model_->eval();
-  // The faster layout on this CPU (channels-last with AVX-512, NCHW otherwise: measured in
-  // models/runtime.h); golden parity holds in both (tests/models).
-  if (models::channels_last_is_faster()) model_->to_channels_last();
+  // The faster layout on this CPU for this model (models::use_channels_last: channels-last
+  // with AVX-512 unless the model runs Winograd); golden parity holds in both (tests/models).
+  if (models::use_channels_last(MemoryFormat::automatic, cfg.model)) model_->to_channels_last();
 }
 
 Predictor::Predictor(models::DEFOMStereo model, int iters, int scale_iters)

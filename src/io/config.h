@@ -16,6 +16,7 @@ namespace defom {
 enum class Precision { fp32, bf16 };                         // model.precision
 enum class BnMode { train, frozen, until_validation };       // train.bn_mode
 enum class MemoryFormat { nchw, channels_last, automatic };  // train.channels_last: false|true|auto
+enum class WinogradMode { off, on, automatic };              // model.winograd: false|true|auto
 enum class MiddleburyRes { F, H, Q };  // eval.middlebury_res (full|half|quarter)
 enum class OnError { stop, skip };     // eval.on_error
 
@@ -23,6 +24,7 @@ enum class OnError { stop, skip };     // eval.on_error
 std::string to_string(Precision value);
 std::string to_string(BnMode value);
 std::string to_string(MemoryFormat value);
+std::string to_string(WinogradMode value);
 std::string to_string(MiddleburyRes value);
 std::string to_string(OnError value);
 
@@ -47,9 +49,11 @@ struct ModelConfig {
   std::string dav2_checkpoint;    // Depth Anything V2 .pth loaded into defomencoder.depth_anything
   Precision precision = Precision::fp32;
   // The encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) where faster
-  // (models/kernels/winograd_conv):
-  // fewer products, rounding ~3x the direct convolution's; fp32 only.
-  bool winograd = false;
+  // (models/kernels/winograd_conv): fewer products, rounding ~3x the direct convolution's
+  // (golden parity holds). auto: in every fp32 NCHW model (models::winograd_applies); true
+  // insists (a bf16 or channels-last setting is a config error); false: the reference's
+  // direct convolutions.
+  WinogradMode winograd = WinogradMode::automatic;
 
   // True when any DAv2 part is needed (CFE, CCE or DI).
   bool uses_dav2() const { return use_defom_context || use_defom_feature || depth_init; }
@@ -233,7 +237,8 @@ class ConfigError : public std::runtime_error {
 struct ConfigOverride {
   std::string assignment;
   std::string flag;  // "" for --set and the library's own overrides
-  ConfigOverride(std::string a, std::string f = "") : assignment(std::move(a)), flag(std::move(f)) {}
+  ConfigOverride(std::string a, std::string f = "")
+      : assignment(std::move(a)), flag(std::move(f)) {}
   ConfigOverride(const char* a) : assignment(a) {}
   bool operator==(const ConfigOverride& o) const {
     return assignment == o.assignment && flag == o.flag;

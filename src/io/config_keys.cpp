@@ -75,8 +75,9 @@ const std::vector<Field>& fields() {
                   "Arithmetic of the model's convolutions and matrix products: fp32 or bf16 (CPU "
                   "autocast; the correlation stays fp32)"),
       DEFOM_FIELD(model, winograd,
-                  "Compute the encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, "
-                  "3x3) where faster; needs model.precision fp32"),
+                  "The encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) "
+                  "where faster: false (the reference's direct convolutions), true (needs "
+                  "model.precision fp32 and an NCHW model) or auto (wherever those hold)"),
       DEFOM_FIELD(train, name,
                   "Run name: its files go to `<checkpoint_dir>/<name>/` and `<log_dir>/<name>/`: "
                   "not empty"),
@@ -124,7 +125,8 @@ const std::vector<Field>& fields() {
                   "until_validation (trains until step train.val_freq, frozen after)"),
       DEFOM_FIELD(train, channels_last,
                   "Memory format of training's convolutions: false (NCHW), true (channels-last) "
-                  "or auto (channels-last on CPUs where it is faster)"),
+                  "or auto (the faster one here for the model: channels-last with AVX-512 "
+                  "unless the model runs Winograd)"),
       DEFOM_FIELD(train, seed,
                   "Random seed of the initial weights and of the loader's order and augmentation"),
       DEFOM_FIELD(train, num_workers,
@@ -255,6 +257,11 @@ DEFOM_ENUM_WORDS(MiddleburyRes, "F, H or Q (full, half, quarter resolution; or t
                  {MiddleburyRes::Q, "quarter"})
 DEFOM_ENUM_WORDS(OnError, "stop or skip (report the sample and go on)", {OnError::stop, "stop"},
                  {OnError::skip, "skip"})
+DEFOM_ENUM_WORDS(WinogradMode,
+                 "false (direct convolutions), true (Winograd; needs fp32 and NCHW) or auto "
+                 "(Winograd in every fp32 NCHW model)",
+                 {WinogradMode::off, "false"}, {WinogradMode::on, "true"},
+                 {WinogradMode::automatic, "auto"})
 #undef DEFOM_ENUM_WORDS
 
 const std::vector<CustomField>& custom_fields() {
@@ -307,5 +314,6 @@ std::string to_string(BnMode value) { return enum_word(value); }
 std::string to_string(MemoryFormat value) { return enum_word(value); }
 std::string to_string(MiddleburyRes value) { return enum_word(value); }
 std::string to_string(OnError value) { return enum_word(value); }
+std::string to_string(WinogradMode value) { return enum_word(value); }
 
 }  // namespace defom

@@ -21,7 +21,7 @@ using Accessor =
                  std::vector<double>& (*)(Config&), std::vector<std::string>& (*)(Config&),
                  StringMap& (*)(Config&), CustomMap& (*)(Config&), Precision& (*)(Config&),
                  BnMode& (*)(Config&), MemoryFormat& (*)(Config&), MiddleburyRes& (*)(Config&),
-                 OnError& (*)(Config&)>;
+                 OnError& (*)(Config&), WinogradMode& (*)(Config&)>;
 
 // The words of an enumerated key (io/config_keys.cpp): each value's first word is the one
 // printed, later words of the same value are accepted spellings (eval.middlebury_res: half = H);
@@ -42,6 +42,7 @@ DEFOM_DECLARE_ENUM_WORDS(BnMode)
 DEFOM_DECLARE_ENUM_WORDS(MemoryFormat)
 DEFOM_DECLARE_ENUM_WORDS(MiddleburyRes)
 DEFOM_DECLARE_ENUM_WORDS(OnError)
+DEFOM_DECLARE_ENUM_WORDS(WinogradMode)
 #undef DEFOM_DECLARE_ENUM_WORDS
 
 // The word of `value` (its first one).

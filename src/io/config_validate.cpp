@@ -187,9 +187,14 @@ void check_model(Checker& c, const ModelConfig& m, const TrainConfig& t, const E
   c.positive("model.idepth_scale", m.idepth_scale);
   if (!(m.drop_path_rate >= 0 && m.drop_path_rate < 1))
     c.add("model.drop_path_rate", "must be in [0, 1)");
-  if (m.winograd && m.precision != Precision::fp32)
+  // true insists on Winograd; auto yields where it cannot run (models::winograd_applies).
+  if (m.winograd == WinogradMode::on && m.precision != Precision::fp32)
     c.add("model.winograd", "is an fp32 algorithm; with model.precision " + to_string(m.precision) +
-                                " set it to false");
+                                " set it to auto or false");
+  if (m.winograd == WinogradMode::on && t.channels_last == MemoryFormat::channels_last)
+    c.add("model.winograd",
+          "runs on NCHW tensors; with train.channels_last true set it to auto or false (or "
+          "train.channels_last to false or auto)");
   if (!m.scale_update && (t.scale_iters > 0 || e.scale_iters > 0))
     c.add("model.scale_update",
           "is false but train.scale_iters = " + std::to_string(t.scale_iters) +

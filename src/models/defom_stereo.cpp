@@ -188,8 +188,8 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   std::optional<AutocastScope> autocast;
   if (bf16) autocast.emplace(true);
   // model.winograd: the encoders' and update blocks' 3x3 convolutions by F(4x4, 3x3), in
-  // an NCHW model (it takes NCHW input; a channels-last model would reorder every one).
-  const WinogradScope winograd(cfg.winograd && !bf16 && !channels_last);
+  // an fp32 NCHW model (it takes NCHW input; a channels-last model would reorder every one).
+  const WinogradScope winograd(winograd_applies(cfg, channels_last));
 
   DefomEncoderOutput dav2;
   StageRange t_dav2("defom::dav2");

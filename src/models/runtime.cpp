@@ -10,9 +10,13 @@
 
 namespace defom::models {
 
-bool use_channels_last(MemoryFormat setting) {
-  return setting == MemoryFormat::automatic ? channels_last_is_faster()
-                                            : setting == MemoryFormat::channels_last;
+bool winograd_applies(const ModelConfig& m, bool channels_last) {
+  return m.winograd != WinogradMode::off && m.precision == Precision::fp32 && !channels_last;
+}
+
+bool use_channels_last(MemoryFormat setting, const ModelConfig& m) {
+  if (setting != MemoryFormat::automatic) return setting == MemoryFormat::channels_last;
+  return channels_last_is_faster() && !winograd_applies(m, /*channels_last=*/false);
 }
 
 std::string precision_warning(Precision precision) {

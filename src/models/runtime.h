@@ -30,8 +30,15 @@ inline bool cpu_has_bf16_kernels() { return host_has(Isa::kAvx512Core); }
 // (preferred_layout(), which a PreferredLayoutScope can force).
 inline bool channels_last_is_faster() { return preferred_layout() == Layout::kChannelsLast; }
 
-// train.channels_last (false | true | auto) resolved on this CPU.
-bool use_channels_last(MemoryFormat setting);
+// Whether model.winograd (false | true | auto) runs in a model of config `m`, in channels-last
+// (`channels_last`) or NCHW: Winograd F(4x4, 3x3) is an fp32 algorithm on NCHW tensors.
+bool winograd_applies(const ModelConfig& m, bool channels_last);
+
+// A layout setting (train.channels_last: false | true | auto) resolved on this CPU for a model
+// of config `m`. auto takes channels-last where its direct convolutions are the faster ones
+// (channels_last_is_faster) unless the model would run Winograd in NCHW, which beats them
+// (docs/performance.md). Inference (infer::Predictor, defom_bench) resolves auto.
+bool use_channels_last(MemoryFormat setting, const ModelConfig& m);
 
 // The warning configure_runtime prints for `precision` on this CPU ("" when there is none).
 std::string precision_warning(Precision precision);

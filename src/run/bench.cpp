@@ -10,12 +10,15 @@
 #include <cmath>
 #include <iomanip>
 #include <map>
+#include <optional>
+#include <sstream>
 #include <string_view>
 #include <tuple>
 
 #include "models/defom_stereo.h"
 #include "models/fill.h"
 #include "models/kernels/winograd_conv.h"
+#include "models/runtime.h"
 #include "util/clock.h"
 
 namespace defom::run {
@@ -278,36 +281,94 @@ double peak_rss_gib() {
   return static_cast<double>(ru.ru_maxrss) / (1024.0 * 1024.0);
 }
 
-std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOptions& opts,
-                                       std::ostream& log) {
+void VersusDirect::add(double variant_s, double direct_s) {
+  const double r = direct_s / variant_s;
+  ratio_min = pairs == 0 ? r : std::min(ratio_min, r);
+  ratio_max = pairs == 0 ? r : std::max(ratio_max, r);
+  variant_total += variant_s;
+  direct_total += direct_s;
+  ++pairs;
+}
+
+std::string VersusDirect::report(const std::string& what, const std::string& unit) const {
+  std::ostringstream o;
+  o << std::fixed << what << " of this run: " << std::setprecision(3) << direct_total / pairs
+    << " s per " << unit << " (mean of " << pairs << "); speed-up " << std::setprecision(2)
+    << direct_total / variant_total << "x (per pair " << ratio_min << "-" << ratio_max << "x)";
+  return o.str();
+}
+
+namespace {
+
+// A test-mode model with deterministic weights in `channels_last` or NCHW.
+models::DEFOMStereo bench_model(const ModelConfig& cfg, bool channels_last) {
   models::DEFOMStereo model(cfg);
   models::fill_deterministic(*model);
   model->eval();
-  if (opts.channels_last) model->to_channels_last();
+  if (channels_last) model->to_channels_last();
+  return model;
+}
+
+std::string layout_name(bool channels_last) { return channels_last ? "channels-last" : "NCHW"; }
+
+}  // namespace
+
+std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOptions& opts,
+                                       std::ostream& log) {
+  auto model = bench_model(cfg, opts.channels_last);
+  // --vs-direct: the direct fp32 model in the layout the Predictor would give it here.
+  ModelConfig direct_cfg = cfg;
+  direct_cfg.precision = Precision::fp32;
+  direct_cfg.winograd = WinogradMode::off;
+  const bool direct_cl = models::use_channels_last(MemoryFormat::automatic, direct_cfg);
+  const bool is_direct = cfg.precision == Precision::fp32 &&
+                         !models::winograd_applies(cfg, opts.channels_last) &&
+                         opts.channels_last == direct_cl;
+  const bool compare = opts.vs_direct && !is_direct;
+  std::optional<models::DEFOMStereo> direct;
+  if (compare) direct = bench_model(direct_cfg, direct_cl);
+  const std::string direct_name = "direct fp32 forward (" + layout_name(direct_cl) + ")";
   log << std::fixed;
   log << "model: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
       << model->count_parameters(true) / 1e6 << "M trainable parameters; " << opts.iters
       << " iterations (" << opts.scale_iters << " scale updates); " << torch::get_num_threads()
-      << " threads; " << to_string(cfg.precision) << "\n";
+      << " threads; " << layout_name(opts.channels_last) << ", " << to_string(cfg.precision)
+      << (models::winograd_applies(cfg, opts.channels_last) ? " (Winograd 3x3 convolutions)" : "")
+      << (compare ? "; alternating with the " + direct_name : "") << "\n";
   std::vector<BenchResult> results;
   for (auto [h, w] : opts.sizes) {
     torch::InferenceMode guard;
     auto left = torch::rand({opts.batch, 3, h, w}) * 255;
     auto right = torch::rand({opts.batch, 3, h, w}) * 255;
-    auto run = [&] {
-      model->forward(left, right, opts.iters, opts.scale_iters, /*test_mode=*/true);
+    const auto forward = [&](models::DEFOMStereo& m) {
+      m->forward(left, right, opts.iters, opts.scale_iters, /*test_mode=*/true);
     };
+    const auto timed = [&](models::DEFOMStereo& m) {
+      const double t0 = util::monotonic_seconds();
+      forward(m);
+      return util::monotonic_seconds() - t0;
+    };
+    const auto run = [&] { forward(model); };
     BenchResult r;
     r.height = h;
     r.width = w;
     r.gflop = count_gflop(run);  // also the first warm-up
-    for (int i = 1; i < opts.warmup; ++i) run();
+    if (compare) forward(*direct);
+    for (int i = 1; i < opts.warmup; ++i) {
+      run();
+      if (compare) forward(*direct);
+    }
     std::map<std::string, double> stages;
-    const double t0 = util::monotonic_seconds();
-    stages = stage_seconds([&] {
-      for (int i = 0; i < opts.repeats; ++i) run();
-    });
-    r.seconds = (util::monotonic_seconds() - t0) / opts.repeats;
+    VersusDirect versus;
+    double total = 0;
+    for (int i = 0; i < opts.repeats; ++i) {
+      double t = 0;
+      for (const auto& [s, st] : stage_seconds([&] { t = timed(model); })) stages[s] += st;
+      total += t;
+      if (compare) versus.add(t, timed(*direct));
+    }
+    r.seconds = total / opts.repeats;
+    if (compare) r.direct_seconds = versus.direct_total / versus.pairs;
     if (opts.top_ops > 0) print_top_operators(run, opts.top_ops, "one profiled forward", log);
     for (const char* s : models::kForwardStages) r.stages.emplace_back(s, stages[s] / opts.repeats);
     log << h << "x" << w << " (batch " << opts.batch << "): " << std::setprecision(3) << r.seconds
@@ -317,6 +378,11 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
       log << "  " << std::left << std::setw(14) << s << std::right << std::setprecision(3)
           << std::setw(9) << t << " s  " << std::setprecision(1) << std::setw(5)
           << 100.0 * t / r.seconds << " %\n";
+    }
+    if (compare) {
+      log << versus.report(direct_name, "forward") << "\n";
+    } else if (opts.vs_direct) {
+      log << "--vs-direct: this forward is the " << direct_name << " one (speed-up 1.00x)\n";
     }
     results.push_back(r);
   }

@@ -24,6 +24,21 @@ struct BenchOptions {
   bool measure_peak = true;
   bool channels_last = true;  // the model's memory format (defom_bench: the faster one here)
   int top_ops = 0;            // > 0: print the top operators by time (outermost ATen calls)
+  // Also time the direct fp32 forward (no Winograd, no bf16; in its faster layout here, as the
+  // Predictor would run it), alternating with this one's, and print the speed-up: a ratio
+  // measured in one run.
+  bool vs_direct = false;
+};
+
+// --vs-direct: a variant's times and the direct fp32 path's, taken in alternation in one run so
+// that both see the same machine (shared virtual machines drift from minute to minute).
+struct VersusDirect {
+  int pairs = 0;
+  double variant_total = 0, direct_total = 0;
+  double ratio_min = 0, ratio_max = 0;  // direct / variant over the pairs
+  void add(double variant_s, double direct_s);
+  // "<what> of this run: D s per <unit> (mean of N); speed-up Rx (per pair a-bx)".
+  std::string report(const std::string& what, const std::string& unit) const;
 };
 
 struct BenchResult {
@@ -31,6 +46,7 @@ struct BenchResult {
   double seconds = 0;  // mean per forward
   double gflop = 0;    // per forward (convolutions + matrix products)
   std::vector<std::pair<std::string, double>> stages;  // mean seconds per forward
+  double direct_seconds = 0;  // --vs-direct: mean direct fp32 forward (0 when not measured)
 };
 
 // Counts the FLOPs of convolutions and matrix products run by `fn` (ATen RecordFunction).

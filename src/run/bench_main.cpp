@@ -35,7 +35,7 @@ std::vector<std::pair<int64_t, int64_t>> parse_sizes(const std::vector<std::stri
 
 // --train: the step of the config's training section, with the forward's flags that apply.
 TrainBenchOptions train_bench_options(const CLI::App& app, const Config& cfg,
-                                      const BenchOptions& opts, bool sized, bool vs_direct) {
+                                      const BenchOptions& opts, bool sized) {
   if (app.count("--iters") || app.count("--scale-iters"))
     throw std::invalid_argument(
         "--iters and --scale-iters set the test-mode iterations (eval.valid_iters, "
@@ -50,11 +50,11 @@ TrainBenchOptions train_bench_options(const CLI::App& app, const Config& cfg,
   t.repeats = opts.repeats;
   t.channels_last = app.count("--nchw") || app.count("--channels-last")
                         ? opts.channels_last
-                        : models::use_channels_last(cfg.train.channels_last);
+                        : models::use_channels_last(cfg.train.channels_last, cfg.model);
   t.bn_frozen = train::batch_norm_frozen_at(cfg.train, 0);  // a run's first step
   t.measure_peak = opts.measure_peak;
   t.top_ops = opts.top_ops;
-  t.vs_direct = vs_direct;
+  t.vs_direct = opts.vs_direct;
   return t;
 }
 
@@ -74,7 +74,7 @@ int bench_main(int argc, char** argv) {
   std::vector<std::string> sizes;
   bool train = false;
   int loader_batches = 0;
-  auto* train_flag = app.add_flag("--train", train, "time the training step (see above)");
+  app.add_flag("--train", train, "time the training step (see above)");
   app.add_option("--loader", loader_batches, "time N batches of the training data loader")
       ->check(CLI::PositiveNumber);
   app.add_option("--size", sizes, "HxW, repeatable (default 544x960; --train: 256x512)");
@@ -84,11 +84,10 @@ int bench_main(int argc, char** argv) {
   app.add_option("--repeats", opts.repeats, "timed forwards")->capture_default_str();
   app.add_option("--batch", opts.batch, "batch size")->capture_default_str();
   a.add_threads_option();
-  // The default layout is the faster one on this CPU, as the Predictor's (models/runtime.h).
-  opts.channels_last = defom::models::channels_last_is_faster();
   app.add_flag("!--nchw", opts.channels_last,
-               "NCHW convolutions (default: the faster layout here, as defom_infer: "
-               "channels-last with AVX-512, else NCHW; --train: train.channels_last)");
+               "NCHW convolutions (default: the faster layout here for the model, as "
+               "defom_infer's: channels-last with AVX-512 unless it runs Winograd, else NCHW; "
+               "--train: train.channels_last)");
   app.add_flag("--channels-last", opts.channels_last, "channels-last convolutions");
   app.add_option(
       "--ops", opts.top_ops,
@@ -98,15 +97,16 @@ int bench_main(int argc, char** argv) {
   app.add_option("--conv3x3", conv3x3,
                  "time the model's 3x3 convolution shapes forward + backward, direct and by "
                  "Winograd (best of N), and print which is faster and what model.winograd picks");
-  bool vs_direct = false;
-  app.add_flag("--vs-direct", vs_direct,
-               "--train: also time the direct NCHW fp32 step, its steps alternating with these, "
-               "and print the speed-up")
-      ->needs(train_flag);
+  app.add_flag("--vs-direct", opts.vs_direct,
+               "also time the direct fp32 forward (in its faster layout here; --train: the "
+               "direct NCHW fp32 step), alternating with these, and print the speed-up");
   return a.run(argc, argv, [&]() -> int {
     const auto resolved = a.resolve_config();
     if (!resolved) return 0;
     const Config& cfg = *resolved;
+    // The default layout is the Predictor's for this model (models/runtime.h).
+    if (!app.count("--nchw") && !app.count("--channels-last"))
+      opts.channels_last = models::use_channels_last(MemoryFormat::automatic, cfg.model);
     opts.iters = cfg.eval.valid_iters;
     opts.scale_iters = cfg.eval.scale_iters;
     a.configure_runtime(cfg);
@@ -120,7 +120,7 @@ int bench_main(int argc, char** argv) {
       if (!train) return 0;
     }
     if (train) {
-      run_train_benchmark(cfg.model, train_bench_options(app, cfg, opts, !sizes.empty(), vs_direct),
+      run_train_benchmark(cfg.model, train_bench_options(app, cfg, opts, !sizes.empty()),
                           std::cout);
       return 0;
     }

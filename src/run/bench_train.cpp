@@ -10,6 +10,7 @@
 #include "data/loader.h"
 #include "models/defom_stereo.h"
 #include "models/fill.h"
+#include "models/runtime.h"
 #include "run/bench.h"
 #include "train/step.h"
 #include "util/clock.h"
@@ -58,7 +59,8 @@ double timed_step(StepBench& b, const StepBatch& x, const TrainBenchOptions& o,
 // Whether the step of `cfg` and `opts` is the direct NCHW fp32 one (what --vs-direct compares
 // with).
 bool is_direct_fp32_nchw(const ModelConfig& cfg, const TrainBenchOptions& opts) {
-  return !opts.channels_last && cfg.precision == Precision::fp32 && !cfg.winograd;
+  return !opts.channels_last && cfg.precision == Precision::fp32 &&
+         !models::winograd_applies(cfg, /*channels_last=*/false);
 }
 
 }  // namespace
@@ -76,7 +78,7 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
   if (compare) {
     ModelConfig direct_cfg = cfg;
     direct_cfg.precision = Precision::fp32;
-    direct_cfg.winograd = false;
+    direct_cfg.winograd = WinogradMode::off;
     direct = std::make_unique<StepBench>(direct_cfg, opts, /*channels_last=*/false);
   }
   log << std::fixed << "training step: " << cfg.dinov2_encoder << ", " << std::setprecision(2)
@@ -84,8 +86,8 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
       << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("
       << opts.scale_iters << " scale updates); BatchNorm " << (opts.bn_frozen ? "frozen" : "trains")
       << "; " << (opts.channels_last ? "channels-last" : "NCHW") << "; " << to_string(cfg.precision)
-      << (cfg.winograd && !opts.channels_last ? " (Winograd 3x3 convolutions)" : "") << "; "
-      << torch::get_num_threads() << " threads"
+      << (models::winograd_applies(cfg, opts.channels_last) ? " (Winograd 3x3 convolutions)" : "")
+      << "; " << torch::get_num_threads() << " threads"
       << (compare ? "; alternating with the direct NCHW fp32 step" : "") << "\n";
   TrainBenchResult r;
   // The FLOPs of one train-mode forward (with autograd recording, as in the step).
@@ -99,15 +101,12 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
     log << "\n" << std::flush;
   }
   train::StepTimes times;
-  double total = 0, direct_total = 0, ratio_min = 1e30, ratio_max = 0;
+  double total = 0;
+  VersusDirect versus;
   for (int i = 0; i < opts.repeats; ++i) {
     const double t = timed_step(bench, batch, opts, &times);
     total += t;
-    if (!compare) continue;
-    const double d = timed_step(*direct, batch, opts, nullptr);
-    direct_total += d;
-    ratio_min = std::min(ratio_min, d / t);
-    ratio_max = std::max(ratio_max, d / t);
+    if (compare) versus.add(t, timed_step(*direct, batch, opts, nullptr));
   }
   r.seconds = total / opts.repeats;
   r.forward = times.forward / opts.repeats;
@@ -130,11 +129,8 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
         << 100.0 * t / r.seconds << " %\n";
   }
   if (compare) {
-    r.direct_seconds = direct_total / opts.repeats;
-    log << "direct NCHW fp32 step of this run: " << std::setprecision(3) << r.direct_seconds
-        << " s per step (mean of " << opts.repeats << "); speed-up " << std::setprecision(2)
-        << r.direct_seconds / r.seconds << "x (per pair " << ratio_min << "-" << ratio_max
-        << "x)\n";
+    r.direct_seconds = versus.direct_total / versus.pairs;
+    log << versus.report("direct NCHW fp32 step", "step") << "\n";
   } else if (opts.vs_direct) {
     log << "--vs-direct: this step is the direct NCHW fp32 one (speed-up 1.00x)\n";
   }

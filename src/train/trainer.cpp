@@ -49,7 +49,7 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
   model_->to(torch::Device(cfg_.train.device));
   // NCHW by default: channels-last gradients differ from the reference's by up to 1e-3 relative
   // on this build (the golden step bar is 1e-4), while inference parity holds in both formats.
-  if (models::use_channels_last(cfg_.train.channels_last)) model_->to_channels_last();
+  if (models::use_channels_last(cfg_.train.channels_last, cfg_.model)) model_->to_channels_last();
   opt_ = make_adamw(model_, cfg_.train.lr, cfg_.train.wdecay);
   impl_->schedule = std::make_unique<OneCycleSchedule>(cfg_.train.lr, cfg_.train.num_steps + 100);
   if (opts_.resume) {
@@ -70,7 +70,9 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
       << model_->count_parameters(false) / 1e6 << "M total); "
       << (model_->channels_last ? "channels-last" : "NCHW") << ", "
       << to_string(cfg_.model.precision)
-      << (cfg_.model.winograd && !model_->channels_last ? " (Winograd 3x3 convolutions)" : "")
+      << (models::winograd_applies(cfg_.model, model_->channels_last)
+              ? " (Winograd 3x3 convolutions)"
+              : "")
       << "\n";
 }
 

@@ -5,6 +5,7 @@
 // refusals. No timing is checked, only that the report is there and its counts are consistent.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <regex>
 #include <string>
@@ -120,8 +121,9 @@ TEST(CliBench, TrainingStepAgainstTheDirectStepOfTheSameRun) {
   const Args tiny = train_baseline() + Args{"--train", "--size",    "32x64",      "--batch",
                                             "1",       "--warmup",  "1",          "--repeats",
                                             "2",       "--no-peak", "--vs-direct"};
-  const auto runs = run_binaries(
-      {{"defom_bench", tiny + Args{"--channels-last"}}, {"defom_bench", tiny + Args{"--nchw"}}});
+  const auto runs =
+      run_binaries({{"defom_bench", tiny + Args{"--channels-last"}},
+                    {"defom_bench", tiny + Args{"--nchw", "--set", "model.winograd=false"}}});
   const ProcResult& r = runs[0];
   ASSERT_EQ(r.exit_code, 0) << r.describe();
   EXPECT_TRUE(Contains(r.out, "; channels-last; fp32; ")) << r.describe();
@@ -141,10 +143,58 @@ TEST(CliBench, TrainingStepAgainstTheDirectStepOfTheSameRun) {
   // The means are printed to 0.0005 s and the ratio to 0.005: their rounding bounds the gap.
   EXPECT_NEAR(ratio, d / t, 0.005 + d / t * 0.0005 * (1 / t + 1 / d)) << r.describe();
   EXPECT_LE(std::stod(direct[3]), std::stod(direct[4])) << r.describe();
+  // A ratio of sums lies between the pairs' ratios (to the printed 0.005).
+  EXPECT_GE(ratio, std::stod(direct[3]) - 0.005) << r.describe();
+  EXPECT_LE(ratio, std::stod(direct[4]) + 0.005) << r.describe();
   // The direct step itself is not timed twice.
   const ProcResult& n = runs[1];
   ASSERT_EQ(n.exit_code, 0) << n.describe();
   EXPECT_TRUE(Contains(n.out, "--vs-direct: this step is the direct NCHW fp32 one"))
+      << n.describe();
+  EXPECT_FALSE(Contains(n.out, "alternating")) << n.describe();
+}
+
+// The forward's --vs-direct: the direct fp32 forward, in the layout the Predictor gives it here,
+// alternates with this one's (Winograd, by model.winograd's default, in NCHW); the speed-up is
+// the ratio of the two means printed. The direct forward itself is not timed twice. (At this
+// size the two take about the same time, so an inverted ratio would pass here; the report is
+// VersusDirect's, whose arithmetic the training step's test above checks.)
+TEST(CliBench, ForwardAgainstTheDirectForwardOfTheSameRun) {
+  Args tiny =
+      baseline() + Args{"--size", "32x64", "--warmup", "1", "--repeats", "2", "--vs-direct"};
+  tiny.erase(std::remove(tiny.begin(), tiny.end(), "--nchw"), tiny.end());  // the default layout
+  const auto runs = run_binaries({{"defom_bench", tiny + Args{"--nchw"}},
+                                  {"defom_bench", tiny + Args{"--set", "model.winograd=false"}}});
+  const ProcResult& r = runs[0];
+  ASSERT_EQ(r.exit_code, 0) << r.describe();
+  std::smatch layout, own, direct;
+  ASSERT_TRUE(std::regex_search(
+      r.out, layout,
+      std::regex("; NCHW, fp32 \\(Winograd 3x3 convolutions\\); alternating with the direct fp32 "
+                 "forward \\((NCHW|channels-last)\\)\n")))
+      << r.describe();
+  const std::string direct_layout = layout[1];
+  ASSERT_TRUE(std::regex_search(r.out, own, std::regex("\\): ([0-9.]+) s per forward, ")))
+      << r.describe();
+  ASSERT_TRUE(std::regex_search(
+      r.out, direct,
+      std::regex("direct fp32 forward \\([a-zA-Z-]+\\) of this run: ([0-9.]+) s per forward "
+                 "\\(mean of 2\\); speed-up ([0-9.]+)x \\(per pair ([0-9.]+)-([0-9.]+)x\\)")))
+      << r.describe();
+  const double t = std::stod(own[1]), d = std::stod(direct[1]), ratio = std::stod(direct[2]);
+  ASSERT_GT(t, 0.0);
+  // The means are printed to 0.0005 s and the ratio to 0.005: their rounding bounds the gap.
+  EXPECT_NEAR(ratio, d / t, 0.005 + d / t * 0.0005 * (1 / t + 1 / d)) << r.describe();
+  EXPECT_LE(std::stod(direct[3]), std::stod(direct[4])) << r.describe();
+  // A ratio of sums lies between the pairs' ratios (to the printed 0.005).
+  EXPECT_GE(ratio, std::stod(direct[3]) - 0.005) << r.describe();
+  EXPECT_LE(ratio, std::stod(direct[4]) + 0.005) << r.describe();
+  const ProcResult& n = runs[1];
+  ASSERT_EQ(n.exit_code, 0) << n.describe();
+  // Without Winograd the default layout is the direct forward's.
+  EXPECT_TRUE(Contains(n.out, " threads; " + direct_layout + ", fp32\n")) << n.describe();
+  EXPECT_TRUE(Contains(
+      n.out, "--vs-direct: this forward is the direct fp32 forward (" + direct_layout + ") one"))
       << n.describe();
   EXPECT_FALSE(Contains(n.out, "alternating")) << n.describe();
 }
@@ -174,7 +224,6 @@ TEST(CliBench, RefusalsNameTheProblem) {
       {b, baseline() + Args{"--loader", "2", "--set", "data.roots.sceneflow=" + tmp.file("no")},
        "dataset root not found: " + tmp.file("no")},
       {b, baseline() + Args{"--sizes", "32x32"}, "--sizes"},
-      {b, baseline() + Args{"--vs-direct"}, "--vs-direct requires --train"},
       // --iters is eval.valid_iters: the training step's iterations are train.* keys.
       {b, baseline() + Args{"--train"}, "use --set train.train_iters=N"},
   });

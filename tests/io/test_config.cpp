@@ -240,6 +240,20 @@ TEST(ConfigOverride, SyntaxErrorsNameTheOverride) {
   EXPECT_CONTAINS(msg, "train.channels_last");
   EXPECT_CONTAINS(msg, "false (NCHW), true (channels-last) or auto");
 
+  // model.winograd: the same words, auto by default.
+  EXPECT_EQ(c.model.winograd, defom::WinogradMode::automatic);
+  for (const char* v : {"false", "true", "auto"}) {
+    Config d = c;
+    defom::apply_override(d, std::string("model.winograd=") + v);
+    EXPECT_NO_THROW(defom::validate(d)) << v;
+    EXPECT_EQ(defom::to_string(d.model.winograd), v);
+  }
+  msg = error_of([&] {
+    Config d = c;
+    defom::apply_override(d, "model.winograd=maybe");
+  });
+  EXPECT_CONTAINS(msg, "'model.winograd' must be false (direct convolutions), true");
+
   // The enumerated keys are read once, as the config loads: a word they do not take is an
   // error there naming the key, the words and the nearest one.
   msg = error_of([&] {
@@ -431,6 +445,7 @@ TEST(ConfigValidate, OutOfRangeValuesNameTheKey) {
       {{"model.idepth_scale=0"}, "model.idepth_scale", "> 0"},
       {{"model.drop_path_rate=1.0"}, "model.drop_path_rate", "[0, 1)"},
       {{"model.precision=bf16", "model.winograd=true"}, "model.winograd", "fp32 algorithm"},
+      {{"train.channels_last=true", "model.winograd=true"}, "model.winograd", "NCHW tensors"},
       {{"train.lr=0"}, "train.lr", "> 0"},
       {{"train.lr=.nan"}, "train.lr", "finite"},
       {{"train.wdecay=-.inf"}, "train.wdecay", "finite"},
@@ -509,8 +524,9 @@ TEST(ConfigValidate, ReportsEveryProblemAndWhereItWasSet) {
 // An override a binary's flag wrote names the flag (io/config_cli.h add_key_option), both when
 // validation refuses its value and when the assignment itself is wrong.
 TEST(ConfigValidate, NamesTheFlagThatSetAKey) {
-  std::string msg =
-      error_of([&] { defom::load_config({}, {{"train.batch_size=0", "--batch-size"}}); });
+  std::string msg = error_of([&] {
+    defom::load_config({}, {{"train.batch_size=0", "--batch-size"}});
+  });
   EXPECT_CONTAINS(msg, "train.batch_size = 0 (set at --batch-size (train.batch_size=0))");
   msg = error_of([&] { defom::load_config({}, {{"train.batch_sise=2", "--batch-size"}}); });
   EXPECT_CONTAINS(msg, "--batch-size (train.batch_sise=2): unknown key");

@@ -124,7 +124,7 @@ TEST_P(ModelGolden, TrainItersWithIntermediates) {
   auto j = golden_json("model_vits_64x128_train_iters.json");
   auto g = golden_tensors("model_vits_64x128_train_iters.pt");
   auto cfg = model_config_from_json(j.at("model"));
-  cfg.winograd = GetParam();
+  cfg.winograd = GetParam() ? WinogradMode::on : WinogradMode::off;
   auto model = filled_model(cfg);
   WinogradEverywhereScope everywhere;  // the golden images are below Winograd's size threshold
   torch::NoGradGuard ng;
@@ -169,7 +169,7 @@ TEST_P(TestModeGolden, Batch2TestMode32Iterations) {
   auto j = golden_json("model_vits_b2_96x160_test.json");
   auto g = golden_tensors("model_vits_b2_96x160_test.pt");
   auto cfg = model_config_from_json(j.at("model"));
-  cfg.winograd = GetParam() == Variant::Winograd;
+  cfg.winograd = GetParam() == Variant::Winograd ? WinogradMode::on : WinogradMode::off;
   auto model = filled_model(cfg);
   if (GetParam() == Variant::ChannelsLast) model->to_channels_last();
   WinogradEverywhereScope everywhere;  // the golden images are below Winograd's size threshold

@@ -18,16 +18,41 @@ TEST(Runtime, WarnsOfBf16OnlyWithoutItsKernels) {
   }
 }
 
-// auto follows the preferred layout, forced both ways so that both answers are seen here.
-TEST(Runtime, ResolvesTheTrainingLayout) {
+// auto follows the preferred layout, forced both ways so that both answers are seen here,
+// except that a model running Winograd stays NCHW (its NCHW convolutions beat channels-last
+// direct ones where channels-last is the faster direct layout).
+TEST(Runtime, ResolvesTheLayout) {
+  ModelConfig direct;
+  direct.winograd = WinogradMode::off;
+  ModelConfig winograd;  // model.winograd auto, fp32
+  ModelConfig bf16;
+  bf16.precision = Precision::bf16;  // auto Winograd does not run in bf16
   for (const auto layout : {models::Layout::kNchw, models::Layout::kChannelsLast}) {
     models::PreferredLayoutScope forced(layout);
     const bool cl = layout == models::Layout::kChannelsLast;
     EXPECT_EQ(models::channels_last_is_faster(), cl);
-    EXPECT_EQ(models::use_channels_last(MemoryFormat::automatic), cl);
-    EXPECT_FALSE(models::use_channels_last(MemoryFormat::nchw));
-    EXPECT_TRUE(models::use_channels_last(MemoryFormat::channels_last));
+    EXPECT_EQ(models::use_channels_last(MemoryFormat::automatic, direct), cl);
+    EXPECT_EQ(models::use_channels_last(MemoryFormat::automatic, bf16), cl);
+    EXPECT_FALSE(models::use_channels_last(MemoryFormat::automatic, winograd));
+    for (const auto& m : {direct, winograd, bf16}) {
+      EXPECT_FALSE(models::use_channels_last(MemoryFormat::nchw, m));
+      EXPECT_TRUE(models::use_channels_last(MemoryFormat::channels_last, m));
+    }
   }
+}
+
+// model.winograd runs in fp32 NCHW models only, under true and auto alike.
+TEST(Runtime, ResolvesWinograd) {
+  for (const auto mode : {WinogradMode::off, WinogradMode::on, WinogradMode::automatic}) {
+    ModelConfig m;
+    m.winograd = mode;
+    EXPECT_EQ(models::winograd_applies(m, /*channels_last=*/false), mode != WinogradMode::off)
+        << to_string(mode);
+    EXPECT_FALSE(models::winograd_applies(m, /*channels_last=*/true)) << to_string(mode);
+    m.precision = Precision::bf16;
+    EXPECT_FALSE(models::winograd_applies(m, /*channels_last=*/false)) << to_string(mode);
+  }
+  EXPECT_EQ(ModelConfig{}.winograd, WinogradMode::automatic);
 }
 
 TEST(Runtime, DescribesTheCpu) {

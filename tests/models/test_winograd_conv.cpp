@@ -78,7 +78,14 @@ INSTANTIATE_TEST_SUITE_P(
                                          Shape{2, 96, 64, 64, 92}),  // two chunks of tiles
                        ::testing::Values(WinogradProducts::kOneDnn, WinogradProducts::kAten),
                        ::testing::Values(KernelPath::kGeneric, KernelPath::kAvx2,
-                                         KernelPath::kAvx512)));
+                                         KernelPath::kAvx512)),
+    [](const auto& info) {  // e.g. N2_C32_Co48_16x24_onednn_avx512
+      const Shape& s = std::get<0>(info.param);
+      return "N" + std::to_string(s.N) + "_C" + std::to_string(s.C) + "_Co" + std::to_string(s.Co) +
+             "_" + std::to_string(s.H) + "x" + std::to_string(s.W) +
+             (std::get<1>(info.param) == WinogradProducts::kOneDnn ? "_onednn_" : "_bmm_") +
+             kernel_path_name(std::get<2>(info.param));
+    });
 
 // The transforms run the highest variant the CPU has (a dispatch on the CPU model instead of its
 // features once ran the SSE2 code on every CPU but one), each variant is its own code, and a

@@ -104,6 +104,16 @@ namespace {
 // 5 on every tensor (and 2 in the second step); a BatchNorm momentum 1 % high fails check 6 on
 // every buffer in both steps (change error 1.0e-2). The frozen-BatchNorm steps update no
 // running statistics, so the momentum is outside them.
+// 0. Predictions. Before any update (the same parameters as the reference's): <= 1e-3 px;
+//    measured <= 7.3e-5 px on AVX-512 hosts. After a step the parameters differ by the update
+//    error of check 5, and so do the predictions, relative to the change the reference's step
+//    made in them (2 to 5 px in the BatchNorm-training golden): <= 1e-3 of that change. Measured
+//    on an AVX-512 host, 2 threads: direct 2.5e-5, Winograd 3.1e-4 (1 thread: 1.6e-4). AVX2
+//    hosts round the direct step about as coarsely as Winograd does here (check 5: 3.3e-2
+//    against 3.8e-2) and passed the former bound of 1e-3 px (<= 5e-4 of the change). Catches
+//    a learning rate off by 1 % (the change off by 1e-2) and a skipped update (off by 1).
+constexpr double kFirstPredictionTol = 1e-3;
+constexpr double kLaterPredictionTol = 1e-3;
 constexpr double kLossTol = 1e-4;
 double grad_tol(int step) { return step == 0 ? 1e-2 : 5e-2; }
 constexpr double kUpdateVsReferenceTol = 1e-1;
@@ -183,8 +193,9 @@ std::map<std::string, torch::Tensor> snapshot(models::DEFOMStereo& model) {
 // gradients and of the parameters after it.
 struct RecordedStep {
   std::string prefix, grad_prefix, param_after_prefix;
-  int step = 0;     // 0-based, for grad_tol
-  double lr = 0.0;  // the schedule's rate for this step
+  int step = 0;                 // 0-based, for grad_tol
+  double lr = 0.0;              // the schedule's rate for this step
+  std::string previous_prefix;  // the step before this one's ("" for the first)
 };
 
 // Checks 1-5 above for `stats`, `before` (our parameters before the step) and `ref_before`
@@ -200,7 +211,15 @@ void expect_step_matches(const train::StepStats& stats, models::DEFOMStereo& mod
   for (size_t i = 0; i < stats.predictions.size(); ++i) {
     const auto key = r.prefix + "pred" + std::to_string(i);
     ASSERT_TRUE(g.count(key)) << key;
-    EXPECT_LT(max_abs_error(stats.predictions[i], g[key]), 1e-3) << key;
+    const double e = max_abs_error(stats.predictions[i], g[key]);
+    if (r.previous_prefix.empty()) {
+      EXPECT_LT(e, kFirstPredictionTol) << key;
+      continue;
+    }
+    const double change = max_abs_error(g[key], g[r.previous_prefix + "pred" + std::to_string(i)]);
+    std::cout << key << ": " << e << " px from the reference's, " << e / change
+              << " of the change the reference's previous step made (" << change << " px)\n";
+    EXPECT_LT(e, kLaterPredictionTol * change) << key;
   }
   EXPECT_FALSE(g.count(r.prefix + "pred" + std::to_string(iters))) << "more recorded predictions";
   // 1.
@@ -263,7 +282,7 @@ TEST_P(TrainStepConvolutions, MatchesReferenceStep) {
   auto j = golden_json("train_step_vits.json");
   auto g = golden_tensors("train_step_vits.pt");
   auto cfg = defom::testing::golden_model_config(j);
-  cfg.winograd = GetParam() == StepVariant::kWinograd;
+  cfg.winograd = GetParam() == StepVariant::kWinograd ? WinogradMode::on : WinogradMode::off;
   models::DEFOMStereo model(cfg);
   models::WinogradEverywhereScope everywhere;  // the golden images are below its size threshold
   models::fill_deterministic(*model);
@@ -289,7 +308,7 @@ TEST_P(TrainStepConvolutions, MatchesReferenceStep) {
       train::train_step(model, *opt, g["input.left"], g["input.right"], g["gt"], g["valid"],
                         j.at("iters"), j.at("scale_iters"), lr, j.at("clip_grad_norm"));
   AdamWReplica adam_ours(o.at("weight_decay")), adam_ref(o.at("weight_decay"));
-  const RecordedStep r{"", "grad_after_clip.", "param_after_step.", 0, lr};
+  const RecordedStep r{"", "grad_after_clip.", "param_after_step.", 0, lr, ""};
   expect_step_matches(stats, model, g, r, j.at("metrics"), j.at("iters"), keys, before, before,
                       adam_ours, adam_ref);
 }
@@ -308,15 +327,21 @@ INSTANTIATE_TEST_SUITE_P(Convolutions, TrainStepConvolutions,
                            }
                          });
 
-TEST(TrainStep, MatchesReferenceWithBatchNormTraining) {
-  // Two consecutive steps with BatchNorm in training mode, as the authors' runs train
-  // (../shared/REFERENCE.md, Training recipe): batch statistics normalise, running statistics
-  // move, the BatchNorm affine parameters get gradients.
+class TrainStepBatchNorm : public ::testing::TestWithParam<StepVariant> {};
+
+// Two consecutive steps with BatchNorm in training mode, as the authors' runs train
+// (../shared/REFERENCE.md, Training recipe): batch statistics normalise, running statistics
+// move, the BatchNorm affine parameters get gradients. Direct (the reference's arithmetic) and
+// by Winograd (model.winograd's default), at the same bars.
+TEST_P(TrainStepBatchNorm, TwoStepsMatchTheReference) {
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("train_step_vits_bn.json");
   auto g = golden_tensors("train_step_vits_bn.pt");
   ASSERT_FALSE(j.at("freeze_bn").get<bool>());
-  models::DEFOMStereo model(defom::testing::golden_model_config(j));
+  auto cfg = defom::testing::golden_model_config(j);
+  cfg.winograd = GetParam() == StepVariant::kWinograd ? WinogradMode::on : WinogradMode::off;
+  models::DEFOMStereo model(cfg);
+  models::WinogradEverywhereScope everywhere;  // the golden images are below its size threshold
   models::fill_deterministic(*model);
   model->train();
   const auto keys = j.at("parameters").get<std::vector<std::string>>();
@@ -342,7 +367,9 @@ TEST(TrainStep, MatchesReferenceWithBatchNormTraining) {
   for (int step = 0; step < steps; ++step) {
     const std::string prefix = "step" + std::to_string(step) + ".";
     const auto before = snapshot(model);
-    const RecordedStep r{prefix, "grad_after_clip.", "param_after.", step, sched.lr(step)};
+    const RecordedStep r{prefix,         "grad_after_clip.",
+                         "param_after.", step,
+                         sched.lr(step), step == 0 ? "" : "step" + std::to_string(step - 1) + "."};
     auto stats =
         train::train_step(model, *opt, g["input.left"], g["input.right"], g["gt"], g["valid"],
                           j.at("iters"), j.at("scale_iters"), r.lr, j.at("clip_grad_norm"));
@@ -365,3 +392,9 @@ TEST(TrainStep, MatchesReferenceWithBatchNormTraining) {
     for (const auto& k : keys) ref_before[k] = g.at(prefix + "param_after." + k);
   }
 }
+
+INSTANTIATE_TEST_SUITE_P(Convolutions, TrainStepBatchNorm,
+                         ::testing::Values(StepVariant::kDirect, StepVariant::kWinograd),
+                         [](const auto& info) {
+                           return info.param == StepVariant::kWinograd ? "Winograd" : "Direct";
+                         });
