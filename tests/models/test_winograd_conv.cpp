@@ -141,9 +141,8 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
   EXPECT_THROW(conv3x3_winograd(x, torch::randn({96, 96, 1, 1}), {}), c10::Error);
   // The channel threshold, on the input and on the output side.
   const int64_t channels = winograd_min_channels();
-  EXPECT_EQ(channels, host_has(Isa::kAvx512Core) && winograd_products() == WinogradProducts::kOneDnn
-                          ? 32
-                          : 96);
+  EXPECT_EQ(channels,
+            host_has(Isa::kAvx2) && winograd_products() == WinogradProducts::kOneDnn ? 32 : 96);
   const int64_t below = channels - 1;
   EXPECT_FALSE(
       winograd_is_faster(torch::randn({2, below, 16, 64}), torch::randn({96, below, 3, 3})));
@@ -152,9 +151,8 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
                                  torch::randn({channels, channels, 3, 3})));
   // The tile threshold: one row of tiles fewer than it is refused, exactly it is taken.
   const int64_t tiles = winograd_min_tiles();
-  EXPECT_EQ(tiles, host_has(Isa::kAvx512Core) && winograd_products() == WinogradProducts::kOneDnn
-                       ? 64
-                       : 128);
+  EXPECT_EQ(tiles,
+            host_has(Isa::kAvx2) && winograd_products() == WinogradProducts::kOneDnn ? 64 : 128);
   EXPECT_TRUE(winograd_is_faster(torch::randn({1, 96, 4, 4 * tiles}), w));
   EXPECT_FALSE(winograd_is_faster(torch::randn({1, 96, 4, 4 * tiles - 4}), w));
   {

@@ -260,11 +260,11 @@ bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w) {
 }
 
 namespace {
-bool avx512_with_onednn_products() { return host_has(Isa::kAvx512Core) && products_on_onednn(); }
+bool onednn_products_with_avx2() { return host_has(Isa::kAvx2) && products_on_onednn(); }
 }  // namespace
 
-int64_t winograd_min_channels() { return avx512_with_onednn_products() ? 32 : 96; }
-int64_t winograd_min_tiles() { return avx512_with_onednn_products() ? 64 : 128; }
+int64_t winograd_min_channels() { return onednn_products_with_avx2() ? 32 : 96; }
+int64_t winograd_min_tiles() { return onednn_products_with_avx2() ? 64 : 128; }
 
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w) {
   const auto g = geometry_of(x);

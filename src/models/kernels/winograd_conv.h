@@ -23,9 +23,12 @@ bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w);
 // narrow or small ones; where they break even depends on the CPU (`defom_bench --conv3x3` times
 // the model's shapes both ways: docs/performance.md).
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w);
-// 96 channels and 128 tiles as timed on AVX2 with the products on ATen's bmm; with AVX-512, the
-// products on oneDNN and the AVX-512 transforms, 32 channels (forward + backward at 128x256,
-// batch 2: 32 -> 32 1.4x, 48 -> 48 1.6x) and 64 tiles (256 -> 256 at 64 tiles: 1.4x).
+// With the products on oneDNN's sgemm, on AVX2 and AVX-512 CPUs: 32 channels and 64 tiles.
+// Timed with AVX-512 (forward + backward at 128x256, batch 2: 32 -> 32 1.4x, 48 -> 48 1.6x;
+// 256 -> 256 at 64 tiles 1.4x) and with oneDNN held to AVX2 on the same CPU
+// (ONEDNN_MAX_CPU_ISA=AVX2, even with the baseline transforms: every shape of the training
+// step 2.0-2.8x, 48 -> 48 2.3x), where the direct convolution loses more than the products do.
+// Otherwise (ATen's bmm, or no AVX2) 96 channels and 128 tiles, as timed on AVX2 with bmm.
 int64_t winograd_min_channels();
 int64_t winograd_min_tiles();
 
