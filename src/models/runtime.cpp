@@ -14,6 +14,10 @@ bool winograd_applies(const ModelConfig& m, bool channels_last) {
   return m.winograd != WinogradMode::off && m.precision == Precision::fp32 && !channels_last;
 }
 
+std::string winograd_note(const ModelConfig& m, bool channels_last) {
+  return winograd_applies(m, channels_last) ? " (Winograd 3x3 convolutions)" : "";
+}
+
 bool use_channels_last(MemoryFormat setting, const ModelConfig& m) {
   if (setting != MemoryFormat::automatic) return setting == MemoryFormat::channels_last;
   return channels_last_is_faster() && !winograd_applies(m, /*channels_last=*/false);

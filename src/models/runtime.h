@@ -33,6 +33,9 @@ inline bool channels_last_is_faster() { return preferred_layout() == Layout::kCh
 // Whether model.winograd (false | true | auto) runs in a model of config `m`, in channels-last
 // (`channels_last`) or NCHW: Winograd F(4x4, 3x3) is an fp32 algorithm on NCHW tensors.
 bool winograd_applies(const ModelConfig& m, bool channels_last);
+// " (Winograd 3x3 convolutions)" where winograd_applies, else "": what the logs and reports add
+// after the precision.
+std::string winograd_note(const ModelConfig& m, bool channels_last);
 
 // A layout setting (train.channels_last: false | true | auto) resolved on this CPU for a model
 // of config `m`. auto takes channels-last where its direct convolutions are the faster ones

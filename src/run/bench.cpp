@@ -292,8 +292,8 @@ void VersusDirect::add(double variant_s, double direct_s) {
 
 std::string VersusDirect::report(const std::string& what, const std::string& unit) const {
   std::ostringstream o;
-  o << std::fixed << what << " of this run: " << std::setprecision(3) << direct_total / pairs
-    << " s per " << unit << " (mean of " << pairs << "); speed-up " << std::setprecision(2)
+  o << std::fixed << what << " of this run: " << std::setprecision(3) << direct_mean() << " s per "
+    << unit << " (mean of " << pairs << "); speed-up " << std::setprecision(2)
     << direct_total / variant_total << "x (per pair " << ratio_min << "-" << ratio_max << "x)";
   return o.str();
 }
@@ -333,7 +333,7 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
       << model->count_parameters(true) / 1e6 << "M trainable parameters; " << opts.iters
       << " iterations (" << opts.scale_iters << " scale updates); " << torch::get_num_threads()
       << " threads; " << layout_name(opts.channels_last) << ", " << to_string(cfg.precision)
-      << (models::winograd_applies(cfg, opts.channels_last) ? " (Winograd 3x3 convolutions)" : "")
+      << models::winograd_note(cfg, opts.channels_last)
       << (compare ? "; alternating with the " + direct_name : "") << "\n";
   std::vector<BenchResult> results;
   for (auto [h, w] : opts.sizes) {
@@ -368,7 +368,7 @@ std::vector<BenchResult> run_benchmark(const ModelConfig& cfg, const BenchOption
       if (compare) versus.add(t, timed(*direct));
     }
     r.seconds = total / opts.repeats;
-    if (compare) r.direct_seconds = versus.direct_total / versus.pairs;
+    if (compare) r.direct_seconds = versus.direct_mean();
     if (opts.top_ops > 0) print_top_operators(run, opts.top_ops, "one profiled forward", log);
     for (const char* s : models::kForwardStages) r.stages.emplace_back(s, stages[s] / opts.repeats);
     log << h << "x" << w << " (batch " << opts.batch << "): " << std::setprecision(3) << r.seconds

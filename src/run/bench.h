@@ -37,6 +37,7 @@ struct VersusDirect {
   double variant_total = 0, direct_total = 0;
   double ratio_min = 0, ratio_max = 0;  // direct / variant over the pairs
   void add(double variant_s, double direct_s);
+  double direct_mean() const { return direct_total / pairs; }
   // "<what> of this run: D s per <unit> (mean of N); speed-up Rx (per pair a-bx)".
   std::string report(const std::string& what, const std::string& unit) const;
 };

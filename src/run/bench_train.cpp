@@ -86,9 +86,8 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
       << ", crop " << opts.height << "x" << opts.width << ", " << opts.iters << " iterations ("
       << opts.scale_iters << " scale updates); BatchNorm " << (opts.bn_frozen ? "frozen" : "trains")
       << "; " << (opts.channels_last ? "channels-last" : "NCHW") << "; " << to_string(cfg.precision)
-      << (models::winograd_applies(cfg, opts.channels_last) ? " (Winograd 3x3 convolutions)" : "")
-      << "; " << torch::get_num_threads() << " threads"
-      << (compare ? "; alternating with the direct NCHW fp32 step" : "") << "\n";
+      << models::winograd_note(cfg, opts.channels_last) << "; " << torch::get_num_threads()
+      << " threads" << (compare ? "; alternating with the direct NCHW fp32 step" : "") << "\n";
   TrainBenchResult r;
   // The FLOPs of one train-mode forward (with autograd recording, as in the step).
   r.forward_gflop = count_gflop([&] {
@@ -129,7 +128,7 @@ TrainBenchResult run_train_benchmark(const ModelConfig& cfg, const TrainBenchOpt
         << 100.0 * t / r.seconds << " %\n";
   }
   if (compare) {
-    r.direct_seconds = versus.direct_total / versus.pairs;
+    r.direct_seconds = versus.direct_mean();
     log << versus.report("direct NCHW fp32 step", "step") << "\n";
   } else if (opts.vs_direct) {
     log << "--vs-direct: this step is the direct NCHW fp32 one (speed-up 1.00x)\n";

@@ -69,10 +69,7 @@ Trainer::Trainer(const Config& cfg, TrainerOptions opts)
       << std::setprecision(2) << model_->count_parameters(true) / 1e6 << "M trainable parameters ("
       << model_->count_parameters(false) / 1e6 << "M total); "
       << (model_->channels_last ? "channels-last" : "NCHW") << ", "
-      << to_string(cfg_.model.precision)
-      << (models::winograd_applies(cfg_.model, model_->channels_last)
-              ? " (Winograd 3x3 convolutions)"
-              : "")
+      << to_string(cfg_.model.precision) << models::winograd_note(cfg_.model, model_->channels_last)
       << "\n";
 }
 

@@ -51,6 +51,24 @@ double gflop_of(const std::string& out, const std::string& size, int batch) {
   return std::stod(m[1]);
 }
 
+// A --vs-direct report in `r`: `own` matches this run's mean (group 1), `direct` the direct
+// path's line "...: D s per <unit> (mean of 2); speed-up Rx (per pair a-bx)" (groups 1-4).
+// The speed-up printed is the ratio of the two means printed and lies within the pairs' range.
+void expect_speedup_of_the_means(const ProcResult& r, const std::string& own_re,
+                                 const std::string& direct_re) {
+  std::smatch own, direct;
+  ASSERT_TRUE(std::regex_search(r.out, own, std::regex(own_re))) << r.describe();
+  ASSERT_TRUE(std::regex_search(r.out, direct, std::regex(direct_re))) << r.describe();
+  const double t = std::stod(own[1]), d = std::stod(direct[1]), ratio = std::stod(direct[2]);
+  ASSERT_GT(t, 0.0);
+  // The means are printed to 0.0005 s and the ratio to 0.005: their rounding bounds the gap.
+  EXPECT_NEAR(ratio, d / t, 0.005 + d / t * 0.0005 * (1 / t + 1 / d)) << r.describe();
+  EXPECT_LE(std::stod(direct[3]), std::stod(direct[4])) << r.describe();
+  // A ratio of sums lies between the pairs' ratios (to the printed 0.005).
+  EXPECT_GE(ratio, std::stod(direct[3]) - 0.005) << r.describe();
+  EXPECT_LE(ratio, std::stod(direct[4]) + 0.005) << r.describe();
+}
+
 }  // namespace
 
 TEST(CliBench, ForwardReportsEverySizeAndStage) {
@@ -130,22 +148,10 @@ TEST(CliBench, TrainingStepAgainstTheDirectStepOfTheSameRun) {
   EXPECT_TRUE(Contains(r.out, "; alternating with the direct NCHW fp32 step\n")) << r.describe();
   EXPECT_TRUE(std::regex_search(r.out, std::regex("warm-up step 1: [0-9.]+ s, direct [0-9.]+ s")))
       << r.describe();
-  std::smatch own, direct;
-  ASSERT_TRUE(std::regex_search(r.out, own, std::regex("\n([0-9.]+) s per step \\(mean of 2\\)")))
-      << r.describe();
-  ASSERT_TRUE(std::regex_search(
-      r.out, direct,
-      std::regex("direct NCHW fp32 step of this run: ([0-9.]+) s per step \\(mean of 2\\); "
-                 "speed-up ([0-9.]+)x \\(per pair ([0-9.]+)-([0-9.]+)x\\)")))
-      << r.describe();
-  const double t = std::stod(own[1]), d = std::stod(direct[1]), ratio = std::stod(direct[2]);
-  ASSERT_GT(t, 0.0);
-  // The means are printed to 0.0005 s and the ratio to 0.005: their rounding bounds the gap.
-  EXPECT_NEAR(ratio, d / t, 0.005 + d / t * 0.0005 * (1 / t + 1 / d)) << r.describe();
-  EXPECT_LE(std::stod(direct[3]), std::stod(direct[4])) << r.describe();
-  // A ratio of sums lies between the pairs' ratios (to the printed 0.005).
-  EXPECT_GE(ratio, std::stod(direct[3]) - 0.005) << r.describe();
-  EXPECT_LE(ratio, std::stod(direct[4]) + 0.005) << r.describe();
+  expect_speedup_of_the_means(
+      r, "\n([0-9.]+) s per step \\(mean of 2\\)",
+      "direct NCHW fp32 step of this run: ([0-9.]+) s per step \\(mean of 2\\); speed-up "
+      "([0-9.]+)x \\(per pair ([0-9.]+)-([0-9.]+)x\\)");
   // The direct step itself is not timed twice.
   const ProcResult& n = runs[1];
   ASSERT_EQ(n.exit_code, 0) << n.describe();
@@ -167,28 +173,17 @@ TEST(CliBench, ForwardAgainstTheDirectForwardOfTheSameRun) {
                                   {"defom_bench", tiny + Args{"--set", "model.winograd=false"}}});
   const ProcResult& r = runs[0];
   ASSERT_EQ(r.exit_code, 0) << r.describe();
-  std::smatch layout, own, direct;
+  std::smatch layout;
   ASSERT_TRUE(std::regex_search(
       r.out, layout,
       std::regex("; NCHW, fp32 \\(Winograd 3x3 convolutions\\); alternating with the direct fp32 "
                  "forward \\((NCHW|channels-last)\\)\n")))
       << r.describe();
   const std::string direct_layout = layout[1];
-  ASSERT_TRUE(std::regex_search(r.out, own, std::regex("\\): ([0-9.]+) s per forward, ")))
-      << r.describe();
-  ASSERT_TRUE(std::regex_search(
-      r.out, direct,
-      std::regex("direct fp32 forward \\([a-zA-Z-]+\\) of this run: ([0-9.]+) s per forward "
-                 "\\(mean of 2\\); speed-up ([0-9.]+)x \\(per pair ([0-9.]+)-([0-9.]+)x\\)")))
-      << r.describe();
-  const double t = std::stod(own[1]), d = std::stod(direct[1]), ratio = std::stod(direct[2]);
-  ASSERT_GT(t, 0.0);
-  // The means are printed to 0.0005 s and the ratio to 0.005: their rounding bounds the gap.
-  EXPECT_NEAR(ratio, d / t, 0.005 + d / t * 0.0005 * (1 / t + 1 / d)) << r.describe();
-  EXPECT_LE(std::stod(direct[3]), std::stod(direct[4])) << r.describe();
-  // A ratio of sums lies between the pairs' ratios (to the printed 0.005).
-  EXPECT_GE(ratio, std::stod(direct[3]) - 0.005) << r.describe();
-  EXPECT_LE(ratio, std::stod(direct[4]) + 0.005) << r.describe();
+  expect_speedup_of_the_means(
+      r, "\\): ([0-9.]+) s per forward, ",
+      "direct fp32 forward \\([a-zA-Z-]+\\) of this run: ([0-9.]+) s per forward \\(mean of "
+      "2\\); speed-up ([0-9.]+)x \\(per pair ([0-9.]+)-([0-9.]+)x\\)");
   const ProcResult& n = runs[1];
   ASSERT_EQ(n.exit_code, 0) << n.describe();
   // Without Winograd the default layout is the direct forward's.

@@ -225,34 +225,33 @@ TEST(ConfigOverride, SyntaxErrorsNameTheOverride) {
   EXPECT_CONTAINS(msg, "train.bn_mode");
   EXPECT_CONTAINS(msg, "train, frozen or until_validation");
 
-  // train.channels_last: false | true | auto (YAML booleans read as their words).
-  for (const char* v : {"false", "true", "auto"}) {
-    Config d = c;
-    defom::apply_override(d, std::string("train.channels_last=") + v);
-    EXPECT_NO_THROW(defom::validate(d)) << v;
-    EXPECT_EQ(defom::to_string(d.train.channels_last), v);
-  }
-  msg = error_of([&] {
-    Config d = c;
-    defom::apply_override(d, "train.channels_last=yes");
-    defom::validate(d);
-  });
-  EXPECT_CONTAINS(msg, "train.channels_last");
-  EXPECT_CONTAINS(msg, "false (NCHW), true (channels-last) or auto");
-
-  // model.winograd: the same words, auto by default.
+  // The false | true | auto keys (YAML booleans read as their words): each word is taken and
+  // printed back, another is an error naming the key and its words.
+  const auto expect_tristate = [&](const std::string& key, auto word_of, const char* bad,
+                                   const std::string& words) {
+    for (const char* v : {"false", "true", "auto"}) {
+      Config d = c;
+      defom::apply_override(d, key + "=" + v);
+      EXPECT_NO_THROW(defom::validate(d)) << key << "=" << v;
+      EXPECT_EQ(word_of(d), v) << key;
+    }
+    const std::string m = error_of([&] {
+      Config d = c;
+      defom::apply_override(d, key + "=" + bad);
+      defom::validate(d);
+    });
+    EXPECT_CONTAINS(m, key);
+    EXPECT_CONTAINS(m, words);
+  };
+  expect_tristate(
+      "train.channels_last",
+      [](const Config& d) { return defom::to_string(d.train.channels_last); }, "yes",
+      "false (NCHW), true (channels-last) or auto");
+  // model.winograd is auto by default.
   EXPECT_EQ(c.model.winograd, defom::WinogradMode::automatic);
-  for (const char* v : {"false", "true", "auto"}) {
-    Config d = c;
-    defom::apply_override(d, std::string("model.winograd=") + v);
-    EXPECT_NO_THROW(defom::validate(d)) << v;
-    EXPECT_EQ(defom::to_string(d.model.winograd), v);
-  }
-  msg = error_of([&] {
-    Config d = c;
-    defom::apply_override(d, "model.winograd=maybe");
-  });
-  EXPECT_CONTAINS(msg, "'model.winograd' must be false (direct convolutions), true");
+  expect_tristate(
+      "model.winograd", [](const Config& d) { return defom::to_string(d.model.winograd); }, "maybe",
+      "'model.winograd' must be false (direct convolutions), true");
 
   // The enumerated keys are read once, as the config loads: a word they do not take is an
   // error there naming the key, the words and the nearest one.
