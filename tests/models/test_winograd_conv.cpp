@@ -70,12 +70,15 @@ TEST_P(WinogradConv, MatchesConv2dForwardAndBackward) {
 
 INSTANTIATE_TEST_SUITE_P(
     Shapes, WinogradConv,
-    ::testing::Combine(::testing::Values(Shape{2, 32, 48, 16, 24},   // whole tiles
-                                         Shape{1, 40, 32, 13, 18},   // partial tiles
-                                         Shape{3, 33, 35, 5, 7},     // partial, odd channels
-                                         Shape{1, 64, 64, 1, 30},    // one row
-                                         Shape{2, 8, 16, 3, 2},      // narrower than a tile
-                                         Shape{2, 96, 64, 64, 92}),  // two chunks of tiles
+    ::testing::Combine(::testing::Values(Shape{2, 32, 48, 16, 24},  // whole tiles
+                                         Shape{1, 40, 32, 13, 18},  // partial tiles
+                                         Shape{3, 33, 35, 5, 7},    // partial, odd channels
+                                         Shape{1, 64, 64, 1, 30},   // one row
+                                         Shape{2, 8, 16, 3, 2},     // narrower than a tile
+                                         // two chunks of tiles, frequency planes streamed
+                                         // (rows of 23 tiles: partial 64-byte blocks)
+                                         Shape{2, 96, 64, 64, 92},
+                                         Shape{2, 64, 32, 32, 64}),  // streamed, whole blocks
                        ::testing::Values(WinogradProducts::kOneDnn, WinogradProducts::kAten),
                        ::testing::Values(KernelPath::kGeneric, KernelPath::kAvx2,
                                          KernelPath::kAvx512)),

@@ -5,6 +5,9 @@
 
 #include <algorithm>
 #include <vector>
+#if defined(__SSE2__)
+#include <immintrin.h>
+#endif
 
 #include "models/cpu_features.h"
 #include "models/kernels/winograd_transforms.h"
@@ -52,7 +55,19 @@ void for_rows(int64_t channels, const Chunk& ch, int64_t scratch, const Fn& fn) 
   at::parallel_for(0, channels * rows, 1, [&](int64_t begin, int64_t end) {
     std::vector<float> buf(scratch);
     for (int64_t i = begin; i < end; ++i) fn(i / rows, ch.r0 + i % rows, buf.data());
+#if defined(__SSE2__)
+    _mm_sfence();  // the streamed stores are weakly ordered: complete before the products read
+#endif
   });
+}
+
+// Whether a chunk's frequency planes are streamed out (winograd_transforms.h): where they are
+// larger than a core's L2 (timed on the AVX-512 host with the training step's shapes: from 1 MB
+// on, streaming is 1.1-1.4x faster; a 4 MB threshold left 48 -> 48 at 128x256 1.35x slower; 128
+// tiles per chunk without streaming, small enough to stay in L3, was slower than both).
+constexpr int64_t kStreamBytes = int64_t{1} << 20;
+bool stream_planes(int64_t channels, const Chunk& ch, const Geometry& g) {
+  return kFreq * channels * ch.tiles(g) * static_cast<int64_t>(sizeof(float)) > kStreamBytes;
 }
 
 // V (36, C, tiles) of chunk `ch` of x: the product's right factors.
@@ -62,9 +77,10 @@ void transform_input(const torch::Tensor& x, const Geometry& g, const Chunk& ch,
   const int64_t C = x.size(1), tw = g.tw, fs = V.stride(0), cs = V.stride(1);
   const float* X = x.data_ptr<float>();
   float* v = V.data_ptr<float>();
+  const bool stream = stream_planes(C, ch, g);
   for_rows(C, ch, winograd::input_row_scratch(g), [&](int64_t c, int64_t r, float* buf) {
     const float* plane = X + ((r / g.th) * C + c) * g.H * g.W;
-    tf.input_row(plane, g, r % g.th, v + c * cs + (r - ch.r0) * tw, fs, buf);
+    tf.input_row(plane, g, r % g.th, v + c * cs + (r - ch.r0) * tw, fs, stream, buf);
   });
 }
 
@@ -75,9 +91,10 @@ void adjoint_output(const torch::Tensor& gy, const Geometry& g, const Chunk& ch,
   const int64_t Co = gy.size(1), tw = g.tw, fs = dM.stride(0), cs = dM.stride(1);
   const float* G = gy.data_ptr<float>();
   float* m = dM.data_ptr<float>();
+  const bool stream = stream_planes(Co, ch, g);
   for_rows(Co, ch, winograd::output_adjoint_row_scratch(g), [&](int64_t co, int64_t r, float* buf) {
     const float* plane = G + ((r / g.th) * Co + co) * g.H * g.W;
-    tf.output_adjoint_row(plane, g, r % g.th, m + co * cs + (r - ch.r0) * tw, fs, buf);
+    tf.output_adjoint_row(plane, g, r % g.th, m + co * cs + (r - ch.r0) * tw, fs, stream, buf);
   });
 }
 
@@ -130,7 +147,9 @@ constexpr int64_t kPlanePad = 80;  // floats
 
 torch::Tensor workspace(int slot, int64_t rows, int64_t tiles, const torch::TensorOptions& opt) {
   thread_local torch::Tensor ws[2];
-  const int64_t plane = rows * tiles + kPlanePad;
+  // A multiple of 16 floats (the transforms' 64-byte blocks, winograd_transforms.h), padded.
+  const int64_t plane =
+      (rows * tiles + winograd::kLanes - 1) / winograd::kLanes * winograd::kLanes + kPlanePad;
   if (!ws[slot].defined() || ws[slot].numel() < kFreq * plane) {
     ws[slot] = torch::Tensor();  // free the old one first
     // A normal tensor even under InferenceMode: an inference tensor could not be written later

@@ -15,9 +15,10 @@
 
 namespace defom::models::winograd {
 
-constexpr int64_t kTile = 4;   // output tile (m)
-constexpr int64_t kIn = 6;     // input tile (m + r - 1)
-constexpr int64_t kFreq = 36;  // transformed tile entries
+constexpr int64_t kTile = 4;    // output tile (m)
+constexpr int64_t kIn = 6;      // input tile (m + r - 1)
+constexpr int64_t kFreq = 36;   // transformed tile entries
+constexpr int64_t kLanes = 16;  // tiles per block of the streamed stores (64 bytes)
 
 // The tiles: 4x4 output tiles, th x tw per image of H x W; "tile rows" r = n th + ty run over the
 // batch of N.
@@ -30,24 +31,26 @@ struct Geometry {
 // a buffer of the *_scratch(g) floats below, private to the calling thread.
 struct Transforms {
   // V[f * fs + j] = (B^T d B)[f] for the 6x6 input tile d of tile j of row ty of `plane`
-  // (rows and columns 4 t - 1 .. 4 t + 4, zero padding).
+  // (rows and columns 4 t - 1 .. 4 t + 4, zero padding). `stream`: write V's 64-byte-aligned
+  // blocks with non-temporal stores (the caller fences before V is read).
   void (*input_row)(const float* plane, const Geometry& g, int64_t ty, float* V, int64_t fs,
-                    float* scratch);
+                    bool stream, float* scratch);
   // Row ty of the output plane: y = A^T M A + bias for the row's tiles, cropped to H x W.
   void (*output_row)(const float* M, int64_t fs, const Geometry& g, int64_t ty, float bias,
                      float* plane, float* scratch);
   // The output transform's adjoint: dM[f * fs + j] = (A gy A^T)[f] for the 4x4 tile of gy
   // (zero outside the image).
   void (*output_adjoint_row)(const float* plane, const Geometry& g, int64_t ty, float* dM,
-                             int64_t fs, float* scratch);
+                             int64_t fs, bool stream, float* scratch);
 };
 
+// (the row buffers' last block reads up to kLanes floats past them)
 inline int64_t input_row_scratch(const Geometry& g) {
-  return kIn * kTile * (g.tw + 1) + kIn * kIn * g.tw;
+  return kIn * kTile * (g.tw + 1) + kIn * kIn * g.tw + kLanes;
 }
 inline int64_t output_row_scratch(const Geometry& g) { return (kIn + kTile) * kTile * g.tw; }
 inline int64_t output_adjoint_row_scratch(const Geometry& g) {
-  return kTile * kTile * g.tw + kTile * kIn * g.tw;
+  return kTile * kTile * g.tw + kTile * kIn * g.tw + kLanes;
 }
 
 // The variants: kGeneric (the x86-64 baseline, SSE2), kAvx2 (AVX2 + FMA), kAvx512 (AVX-512 F, BW,
