@@ -90,6 +90,26 @@ INSTANTIATE_TEST_SUITE_P(
              kernel_path_name(std::get<2>(info.param));
     });
 
+// The bias gradient comes from the weight gradient's tile sums when both are asked for, and from
+// gy itself when the weights are frozen: the same sums either way.
+TEST(WinogradConv, BiasGradientWithAndWithoutTheWeights) {
+  torch::manual_seed(11);
+  const auto x = torch::randn({2, 48, 20, 36});
+  const auto w = torch::randn({40, 48, 3, 3}) / std::sqrt(9.0 * 48);
+  const auto gy = torch::randn({2, 40, 20, 36});
+  const auto expected = gy.to(torch::kFloat64).sum({0, 2, 3});
+  for (const bool weights : {true, false}) {
+    const auto wg = w.clone().requires_grad_(weights);
+    const auto b = torch::randn({40}).requires_grad_();
+    const auto y = conv3x3_winograd(x, wg, b);
+    const auto gb = weights ? torch::autograd::grad({y}, {wg, b}, {gy})[1]
+                            : torch::autograd::grad({y}, {b}, {gy})[0];
+    std::printf("bias gradient %s the weights: relative error %.2g\n", weights ? "with" : "without",
+                rel(gb, expected));
+    EXPECT_LT(rel(gb, expected), 5e-7);  // measured 1e-7 and 1.5e-7 (float32 sums of 1440)
+  }
+}
+
 // The transforms run the highest variant the CPU has (a dispatch on the CPU model instead of its
 // features once ran the SSE2 code on every CPU but one), each variant is its own code, and a
 // variant the CPU lacks is refused.

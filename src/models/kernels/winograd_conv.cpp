@@ -36,7 +36,11 @@ bool products_on_onednn() {
 
 using winograd::Geometry;
 using winograd::kFreq;
+using winograd::kIn;
 using winograd::kTile;
+
+// The frequency (1, 1) of A gy A^T: the sum of a 4x4 tile of gy.
+constexpr int64_t kTileSumFreq = 1 * kIn + 1;
 
 // A chunk is a range of tile rows [r0, r1): its tiles are the columns of the batched product.
 struct Chunk {
@@ -131,6 +135,25 @@ torch::Tensor filter_transform(const torch::Tensor& w) {
   return torch::mm(filter_transform_matrix(), w.reshape({Co * C, 9}).t()).view({kFreq, Co, C});
 }
 
+// The weight gradient (Co, C, 3, 3) from dU (36, Co, C): dw = (G (x) G)^T dU per filter. On
+// oneDNN where the products are (OpenBLAS took 4-5x longer for this skinny transposed product:
+// 3.1 against 0.6 ms at 256 x 384, the GRUs' shape, once per convolution per iteration).
+torch::Tensor filter_grad_to_weights(const torch::Tensor& dU) {
+  const int64_t Co = dU.size(1), C = dU.size(2);
+  const auto& G = filter_transform_matrix();
+#if DEFOM_HAVE_DNNL_SGEMM
+  if (products_on_onednn()) {
+    auto gw = torch::empty({Co, C, 3, 3}, dU.options());
+    const int64_t n = Co * C;
+    const int status = dnnl_sgemm('T', 'N', n, 9, kFreq, 1.f, dU.data_ptr<float>(), n,
+                                  G.data_ptr<float>(), 9, 0.f, gw.data_ptr<float>(), 9);
+    TORCH_CHECK(status == 0, "dnnl_sgemm failed with status ", status);
+    return gw;
+  }
+#endif
+  return torch::mm(dU.view({kFreq, Co * C}).t(), G).view({Co, C, 3, 3});
+}
+
 Geometry geometry_of(const torch::Tensor& x) {
   Geometry g{x.size(0), x.size(2), x.size(3), 0, 0};
   g.th = (g.H + kTile - 1) / kTile;
@@ -217,17 +240,23 @@ torch::Tensor winograd_forward(const torch::Tensor& x, const torch::Tensor& U,
   return y;
 }
 
-// dU (36, Co, C) = sum over the tiles of dM V^T: the weight gradient in the transformed domain.
-torch::Tensor winograd_filter_grad(const torch::Tensor& x, const torch::Tensor& gy) {
+// dU (36, Co, C) = sum over the tiles of dM V^T: the weight gradient in the transformed domain;
+// and, when `gb` is given, the bias gradient: the sum of gy, which is the sum over the tiles of
+// dM's frequency 7 (row and column 1 of A sum a tile's four entries), a sixteenth of gy to read
+// (one value per 4x4 tile).
+torch::Tensor winograd_filter_grad(const torch::Tensor& x, const torch::Tensor& gy,
+                                   torch::Tensor* gb) {
   const auto g = geometry_of(x);
   const int64_t C = x.size(1), Co = gy.size(1);
   auto dU = torch::zeros({kFreq, Co, C}, x.options());
+  if (gb) *gb = torch::zeros({Co}, x.options());
   for_chunks(g, [&](const Chunk& ch) {
     const auto V = workspace(0, C, ch.tiles(g), x.options());
     const auto dM = workspace(1, Co, ch.tiles(g), x.options());
     transform_input(x, g, ch, V);
     adjoint_output(gy, g, ch, dM);
     frequency_products(dM, V, /*transpose_b=*/true, /*accumulate=*/true, dU);
+    if (gb) gb->add_(dM.select(0, kTileSumFreq).sum(1));
   });
   return dU;
 }
@@ -257,11 +286,11 @@ struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
       gx = winograd_forward(gy, filter_transform(wt), torch::Tensor());
     }
     if (ctx->needs_input_grad(1)) {
-      const int64_t Co = w.size(0), C = w.size(1);
-      const auto dU = winograd_filter_grad(x, gy);
-      gw = torch::mm(dU.view({kFreq, Co * C}).t(), filter_transform_matrix()).view({Co, C, 3, 3});
+      gw = filter_grad_to_weights(
+          winograd_filter_grad(x, gy, ctx->needs_input_grad(2) ? &gb : nullptr));
+    } else if (ctx->needs_input_grad(2)) {
+      gb = gy.sum({0, 2, 3});
     }
-    if (ctx->needs_input_grad(2)) gb = gy.sum({0, 2, 3});
     return {gx, gw, gb};
   }
 };
