@@ -34,6 +34,15 @@ bool products_on_onednn() {
 #endif
 }
 
+#if DEFOM_HAVE_DNNL_SGEMM
+// dnnl_sgemm with alpha 1, its status checked.
+void sgemm(char transa, char transb, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
+           const float* B, int64_t ldb, float beta, float* C, int64_t ldc) {
+  const int status = dnnl_sgemm(transa, transb, M, N, K, 1.f, A, lda, B, ldb, beta, C, ldc);
+  TORCH_CHECK(status == 0, "dnnl_sgemm failed with status ", status);
+}
+#endif
+
 using winograd::Geometry;
 using winograd::kFreq;
 using winograd::kIn;
@@ -145,9 +154,8 @@ torch::Tensor filter_grad_to_weights(const torch::Tensor& dU) {
   if (products_on_onednn()) {
     auto gw = torch::empty({Co, C, 3, 3}, dU.options());
     const int64_t n = Co * C;
-    const int status = dnnl_sgemm('T', 'N', n, 9, kFreq, 1.f, dU.data_ptr<float>(), n,
-                                  G.data_ptr<float>(), 9, 0.f, gw.data_ptr<float>(), 9);
-    TORCH_CHECK(status == 0, "dnnl_sgemm failed with status ", status);
+    sgemm('T', 'N', n, 9, kFreq, dU.data_ptr<float>(), n, G.data_ptr<float>(), 9, 0.f,
+          gw.data_ptr<float>(), 9);
     return gw;
   }
 #endif
@@ -206,9 +214,8 @@ void frequency_products(const torch::Tensor& A, const torch::Tensor& B, bool tra
     const int64_t lda = A.stride(1), ldb = B.stride(1), ldc = C.stride(1);
     at::parallel_for(0, kFreq, 1, [&](int64_t f0, int64_t f1) {
       for (int64_t f = f0; f < f1; ++f) {
-        const int status = dnnl_sgemm('N', transpose_b ? 'T' : 'N', M, N, K, 1.f, a + f * sa, lda,
-                                      b + f * sb, ldb, accumulate ? 1.f : 0.f, c + f * sc, ldc);
-        TORCH_CHECK(status == 0, "dnnl_sgemm failed with status ", status);
+        sgemm('N', transpose_b ? 'T' : 'N', M, N, K, a + f * sa, lda, b + f * sb, ldb,
+              accumulate ? 1.f : 0.f, c + f * sc, ldc);
       }
     });
     return;

@@ -38,29 +38,24 @@ inline void load(Vec& v, const float* p) { __builtin_memcpy(&v, p, sizeof v); }
 // training step 1.1-1.4x faster). The caller fences before the planes are read
 // (winograd_conv.cpp).
 inline void store_plane(float* p, const Vec& v) {
-#if defined(__AVX512F__)
   if ((reinterpret_cast<uintptr_t>(p) & 63) == 0) {
+#if defined(__AVX512F__)
     __m512 r;
     __builtin_memcpy(&r, &v, sizeof r);
     _mm512_stream_ps(p, r);
     return;
-  }
 #elif defined(__AVX__)
-  if ((reinterpret_cast<uintptr_t>(p) & 63) == 0) {
     __m256 r[2];
     __builtin_memcpy(r, &v, sizeof r);
-    _mm256_stream_ps(p, r[0]);
-    _mm256_stream_ps(p + 8, r[1]);
+    for (int i = 0; i < 2; ++i) _mm256_stream_ps(p + 8 * i, r[i]);
     return;
-  }
 #elif defined(__SSE2__)
-  if ((reinterpret_cast<uintptr_t>(p) & 63) == 0) {
     __m128 r[4];
     __builtin_memcpy(r, &v, sizeof r);
     for (int i = 0; i < 4; ++i) _mm_stream_ps(p + 4 * i, r[i]);
     return;
-  }
 #endif
+  }
   __builtin_memcpy(p, &v, sizeof v);
 }
 
