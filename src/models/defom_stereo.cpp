@@ -223,8 +223,10 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   std::vector<std::vector<torch::Tensor>> inp;
   for (size_t l = 0; l < cnet_out.size(); ++l) {
     net.push_back(torch::tanh(cnet_out[l][0]));
-    // The GRUs' context convolutions run once here, not every iteration (reference).
-    auto zqr = context_zqr_convs[l]->as<nn::Conv2d>()->forward(torch::relu(cnet_out[l][1]));
+    // The GRUs' context convolutions run once here, not every iteration (reference); 3x3, so
+    // by Winograd where model.winograd applies (128 -> 384 at 1/4 resolution: ~0.17 s of a
+    // training step at 256x512 directly).
+    auto zqr = conv_forward(*context_zqr_convs[l]->as<nn::Conv2d>(), torch::relu(cnet_out[l][1]));
     // [cz, cr] feed the fused z/r convolution, cq the q convolution: contiguous in the
     // working layout so the per-iteration additions stream.
     // (split, not narrow: see ConvGRUImpl::forward on the layout of narrow's backward)

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "models/kernels/attention_softmax.h"
+#include "models/kernels/dense_products.h"
 
 namespace defom::models {
 
@@ -34,33 +35,33 @@ AttentionImpl::AttentionImpl(int64_t dim, int64_t heads)
 }
 
 torch::Tensor AttentionImpl::forward(const torch::Tensor& x) {
-  const int64_t B = x.size(0), N = x.size(1), C = x.size(2);
-  auto qkv_ = qkv(x).reshape({B, N, 3, num_heads, C / num_heads}).permute({2, 0, 3, 1, 4});
+  const int64_t B = x.size(0), N = x.size(1), C = x.size(2), H = num_heads, D = C / H;
+  auto qkv_ = linear_forward(*qkv, x).reshape({B, N, 3, H, D}).permute({2, 0, 3, 1, 4});
   // Reference order: q is scaled before the product.
   auto q = qkv_[0] * scale;
   auto k = qkv_[1];
   auto v = qkv_[2];
   const auto kt = k.transpose(-2, -1);
-  // The attention matrix is B*heads*N^2: 24 GB for both views of a full-resolution Middlebury
-  // pair (22,320 tokens). Without autograd, rows of queries are taken in blocks that keep it
-  // under ~256 MB; softmax is per row, so the result is the same.
-  const int64_t bytes_per_row = B * num_heads * N * static_cast<int64_t>(q.element_size());
-  const int64_t rows = std::max<int64_t>(1, (int64_t{256} << 20) / bytes_per_row);
-  torch::Tensor out;
-  if (torch::GradMode::is_enabled()) {
-    out = torch::matmul(torch::matmul(q, kt).softmax(-1), v);
-  } else if (rows >= N) {  // one block: no output buffer to copy into
-    auto attn = torch::matmul(q, kt);
-    out = torch::matmul(softmax_lastdim_(attn), v);
-  } else {
-    out = torch::empty({B, num_heads, N, C / num_heads}, v.options());
-    for (int64_t i0 = 0; i0 < N; i0 += rows) {
-      const int64_t n = std::min(rows, N - i0);
-      auto attn = torch::matmul(q.narrow(2, i0, n), kt);
-      out.narrow(2, i0, n).copy_(torch::matmul(softmax_lastdim_(attn), v));
-    }
+  // With autograd on and the products not on oneDNN (bf16 under autocast), the plain products.
+  if (!dense_products_on_onednn({q, k, v}) && torch::GradMode::is_enabled()) {
+    const auto out = torch::matmul(torch::matmul(q, kt).softmax(-1), v);
+    return linear_forward(*proj, out.transpose(1, 2).reshape({B, N, C}));
   }
-  return proj(out.transpose(1, 2).reshape({B, N, C}));
+  // No graph to record (the frozen encoder): the attention matrix is B*heads*N^2, 24 GB for both
+  // views of a full-resolution Middlebury pair (22,320 tokens), so rows of queries are taken in
+  // blocks that keep it under ~256 MB (softmax is per row: the same result), and each block's
+  // output is written into its rows of the (B, N, heads, D) result that proj reads.
+  const int64_t bytes_per_row = B * H * N * static_cast<int64_t>(q.element_size());
+  const int64_t rows = std::max<int64_t>(1, (int64_t{256} << 20) / bytes_per_row);
+  auto out = torch::empty({B, N, H, D}, v.options());
+  const auto out_heads = out.permute({0, 2, 1, 3});  // (B, heads, N, D) view
+  for (int64_t i0 = 0; i0 < N; i0 += rows) {
+    const int64_t n = std::min(rows, N - i0);
+    auto attn = torch::empty({B, H, n, N}, q.options());
+    batched_matmul_out(attn, q.narrow(2, i0, n), kt);
+    batched_matmul_out(out_heads.narrow(2, i0, n), softmax_lastdim_(attn), v);
+  }
+  return linear_forward(*proj, out.view({B, N, C}));
 }
 
 MlpImpl::MlpImpl(int64_t dim, int64_t hidden) {
@@ -68,7 +69,9 @@ MlpImpl::MlpImpl(int64_t dim, int64_t hidden) {
   fc2 = register_module("fc2", torch::nn::Linear(hidden, dim));
 }
 
-torch::Tensor MlpImpl::forward(const torch::Tensor& x) { return fc2(torch::gelu(fc1(x))); }
+torch::Tensor MlpImpl::forward(const torch::Tensor& x) {
+  return linear_forward(*fc2, torch::gelu(linear_forward(*fc1, x)));
+}
 
 SwiGLUImpl::SwiGLUImpl(int64_t dim, int64_t hidden) {
   // DINOv2's SwiGLUFFNFused: hidden = (int(hidden * 2 / 3) + 7) // 8 * 8.
@@ -78,8 +81,8 @@ SwiGLUImpl::SwiGLUImpl(int64_t dim, int64_t hidden) {
 }
 
 torch::Tensor SwiGLUImpl::forward(const torch::Tensor& x) {
-  auto x12 = w12(x).chunk(2, -1);
-  return w3(torch::silu(x12[0]) * x12[1]);
+  auto x12 = linear_forward(*w12, x).chunk(2, -1);
+  return linear_forward(*w3, torch::silu(x12[0]) * x12[1]);
 }
 
 BlockImpl::BlockImpl(int64_t dim, int64_t num_heads, bool swiglu) {

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 
+#include "models/kernels/pointwise_conv.h"
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
 
@@ -169,7 +170,7 @@ UpdateOutput MultiUpdateBlockImpl::forward(std::vector<torch::Tensor>& net,
   if (!want_mask) return {torch::Tensor(), disp_head(net[0])};
   // mask = [3x3 conv, ReLU, 1x1 conv] (the reference's nn.Sequential and its state-dict keys).
   const auto hidden = conv_forward(*mask->ptr<nn::Conv2dImpl>(0), net[0]).relu_();
-  return {0.25 * mask->ptr<nn::Conv2dImpl>(2)->forward(hidden), disp_head(net[0])};
+  return {0.25 * pointwise_conv_forward(*mask->ptr<nn::Conv2dImpl>(2), hidden), disp_head(net[0])};
 }
 
 }  // namespace defom::models

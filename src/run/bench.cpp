@@ -60,6 +60,18 @@ void count_op(const at::RecordFunction& fn) {
     const auto in = inputs[0].toTensor().sizes();
     const auto w = inputs[1].toTensor().sizes();
     if (in.size() == 4 && w.size() == 4) g_flops += 2.0 * in[0] * w[0] * in[2] * in[3] * in[1] * 9;
+  } else if (name == "defom::conv1x1" && inputs.size() >= 2) {  // x (N, C, H, W), W (Co, C)
+    const auto x = inputs[0].toTensor();
+    const auto w = inputs[1].toTensor().sizes();
+    if (w.size() == 2) g_flops += 2.0 * x.numel() * w[0];
+  } else if (name == "defom::linear" && inputs.size() >= 2) {  // x (..., K) W^T, W (N, K)
+    const auto x = inputs[0].toTensor();
+    const auto w = inputs[1].toTensor().sizes();
+    if (w.size() == 2) g_flops += 2.0 * x.numel() * w[0];
+  } else if (name == "defom::batched_matmul" &&
+             inputs.size() >= 2) {  // (I, J, M, K) x (., ., K, N)
+    const auto x = inputs[0].toTensor().sizes(), y = inputs[1].toTensor().sizes();
+    if (x.size() == 4 && y.size() == 4) g_flops += 2.0 * x[0] * x[1] * x[2] * x[3] * y[3];
   } else if ((name == "aten::mm" || name == "aten::addmm") && inputs.size() >= 2) {
     const size_t a = name == "aten::mm" ? 0 : 1;
     const auto x = inputs[a].toTensor().sizes(), y = inputs[a + 1].toTensor().sizes();

@@ -10,15 +10,8 @@
 #endif
 
 #include "models/cpu_features.h"
+#include "models/kernels/onednn_gemm.h"
 #include "models/kernels/winograd_transforms.h"
-
-#if DEFOM_HAVE_DNNL_SGEMM
-// oneDNN's C API (libdnnl.so.2, which LibTorch itself links; Debian ships no header for it):
-// row-major C = alpha op(A) op(B) + beta C, JIT-compiled for the CPU at hand.
-extern "C" int dnnl_sgemm(char transa, char transb, int64_t M, int64_t N, int64_t K, float alpha,
-                          const float* A, int64_t lda, const float* B, int64_t ldb, float beta,
-                          float* C, int64_t ldc);
-#endif
 
 namespace defom::models {
 
@@ -26,22 +19,13 @@ namespace {
 
 thread_local WinogradProducts t_products = WinogradProducts::kDefault;
 
-bool products_on_onednn() {
-#if DEFOM_HAVE_DNNL_SGEMM
-  return t_products != WinogradProducts::kAten;
-#else
-  return false;
-#endif
-}
+bool products_on_onednn() { return have_onednn_sgemm() && t_products != WinogradProducts::kAten; }
 
-#if DEFOM_HAVE_DNNL_SGEMM
-// dnnl_sgemm with alpha 1, its status checked.
+// oneDNN's sgemm with alpha 1.
 void sgemm(char transa, char transb, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
            const float* B, int64_t ldb, float beta, float* C, int64_t ldc) {
-  const int status = dnnl_sgemm(transa, transb, M, N, K, 1.f, A, lda, B, ldb, beta, C, ldc);
-  TORCH_CHECK(status == 0, "dnnl_sgemm failed with status ", status);
+  onednn_sgemm(transa, transb, M, N, K, 1.f, A, lda, B, ldb, beta, C, ldc);
 }
-#endif
 
 using winograd::Geometry;
 using winograd::kFreq;
@@ -150,7 +134,6 @@ torch::Tensor filter_transform(const torch::Tensor& w) {
 torch::Tensor filter_grad_to_weights(const torch::Tensor& dU) {
   const int64_t Co = dU.size(1), C = dU.size(2);
   const auto& G = filter_transform_matrix();
-#if DEFOM_HAVE_DNNL_SGEMM
   if (products_on_onednn()) {
     auto gw = torch::empty({Co, C, 3, 3}, dU.options());
     const int64_t n = Co * C;
@@ -158,7 +141,6 @@ torch::Tensor filter_grad_to_weights(const torch::Tensor& dU) {
           gw.data_ptr<float>(), 9);
     return gw;
   }
-#endif
   return torch::mm(dU.view({kFreq, Co * C}).t(), G).view({Co, C, 3, 3});
 }
 
@@ -204,7 +186,6 @@ void for_chunks(const Geometry& g, const Fn& fn) {
 // ~150 for OpenBLAS's under OPENBLAS_CORETYPE=Haswell). Else ATen's bmm / baddbmm.
 void frequency_products(const torch::Tensor& A, const torch::Tensor& B, bool transpose_b,
                         bool accumulate, torch::Tensor& C) {
-#if DEFOM_HAVE_DNNL_SGEMM
   if (products_on_onednn()) {
     const int64_t M = A.size(1), K = A.size(2), N = C.size(2);
     const float* a = A.data_ptr<float>();
@@ -220,7 +201,6 @@ void frequency_products(const torch::Tensor& A, const torch::Tensor& B, bool tra
     });
     return;
   }
-#endif
   const auto Bop = transpose_b ? B.transpose(1, 2) : B;
   if (accumulate) {
     C.baddbmm_(A, Bop);
