@@ -2,6 +2,7 @@
 
 #include <algorithm>
 
+#include "models/kernels/one_channel_conv.h"
 #include "models/kernels/pointwise_conv.h"
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
@@ -34,7 +35,7 @@ DispHeadImpl::DispHeadImpl(int64_t input_dim, int64_t hidden_dim) {
 // training step's time. Their 3x3 ones go through conv_forward (and the fused z/r gates through
 // conv3x3), which take Winograd F(4x4, 3x3) under model.winograd.
 torch::Tensor DispHeadImpl::forward(const torch::Tensor& x) {
-  return conv_forward(*conv2, conv_forward(*conv1, x).relu_());
+  return one_channel_conv3x3_forward(*conv2, conv_forward(*conv1, x).relu_());
 }
 
 ConvGRUImpl::ConvGRUImpl(int64_t hidden_dim, int64_t input_dim) {

@@ -46,10 +46,13 @@ struct PointwiseConv : torch::autograd::Function<PointwiseConv> {
     const int64_t N = x.size(0), C = x.size(1), P = x.size(2) * x.size(3), Co = w.size(0);
     const float* G = gy.data_ptr<float>();
     torch::Tensor gx, gw, gb;
-    if (ctx->needs_input_grad(0)) {  // dx[n] (C, P) = w^T (C, Co) gy[n] (Co, P)
+    if (ctx->needs_input_grad(0)) {
+      // dx[n] (C, P) = w^T (C, Co) gy[n] (Co, P), with w^T made contiguous first: oneDNN ran
+      // this product at ~400 GFLOP/s so and ~190 with op(A) = A^T (256 x 8192 x 144).
+      const auto wt = w.t().contiguous();
       gx = torch::empty_like(x);
       for (int64_t n = 0; n < N; ++n) {
-        onednn_sgemm('T', 'N', C, P, Co, 1.f, w.data_ptr<float>(), C, G + n * Co * P, P, 0.f,
+        onednn_sgemm('N', 'N', C, P, Co, 1.f, wt.data_ptr<float>(), Co, G + n * Co * P, P, 0.f,
                      gx.data_ptr<float>() + n * C * P, P);
       }
     }
