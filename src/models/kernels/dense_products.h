@@ -12,8 +12,13 @@
 
 namespace defom::models {
 
-// Whether the products of these tensors take oneDNN: float32 CPU tensors, no graph to record
-// (grad mode off or none requires grad), no autocast, kernel_choice() not aten, oneDNN built in.
+// Whether products of these tensors may run on oneDNN's sgemm at all: oneDNN built in,
+// kernel_choice() not aten, no autocast (its bf16 casts would be bypassed), and the defined ones
+// float32 CPU tensors. The hand-written convolutions on it (pointwise_conv.h,
+// one_channel_conv.h) ask this.
+bool onednn_products_take(std::initializer_list<torch::Tensor> tensors);
+
+// onednn_products_take, and no graph to record (grad mode off, or none requires grad).
 bool dense_products_on_onednn(std::initializer_list<torch::Tensor> tensors);
 
 // m(x): x W^T + b (bias first, as ATen's addmm), on oneDNN where dense_products_on_onednn.

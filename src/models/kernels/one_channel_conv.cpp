@@ -1,12 +1,12 @@
 #include "models/kernels/one_channel_conv.h"
 
 #include <ATen/Parallel.h>
-#include <ATen/autocast_mode.h>
 #include <ATen/record_function.h>
 
-#include "models/cpu_features.h"
+#include "models/kernels/dense_products.h"
 #include "models/kernels/onednn_gemm.h"
 #include "models/kernels/winograd_conv.h"
+#include "models/ops.h"
 
 namespace defom::models {
 
@@ -99,17 +99,8 @@ struct OneChannelConv3x3 : torch::autograd::Function<OneChannelConv3x3> {
 }  // namespace
 
 bool one_channel_conv3x3_applies(const torch::nn::Conv2dImpl& m, const torch::Tensor& x) {
-  const auto& o = m.options;
-  const auto* pad = c10::get_if<torch::ExpandingArray<2>>(&o.padding());
-  const bool plain = pad && (**pad)[0] == 1 && (**pad)[1] == 1 && (*o.kernel_size())[0] == 3 &&
-                     (*o.kernel_size())[1] == 3 && (*o.stride())[0] == 1 && (*o.stride())[1] == 1 &&
-                     (*o.dilation())[0] == 1 && (*o.dilation())[1] == 1 && o.groups() == 1 &&
-                     o.out_channels() == 1 &&
-                     c10::holds_alternative<torch::enumtype::kZeros>(o.padding_mode());
-  return plain && have_onednn_sgemm() && kernel_choice() != KernelChoice::kAten &&
-         !at::autocast::is_cpu_enabled() && x.device().is_cpu() && x.dim() == 4 &&
-         x.scalar_type() == torch::kFloat32 && m.weight.scalar_type() == torch::kFloat32 &&
-         x.is_contiguous() && x.numel() > 0;
+  return is_plain_conv(m, 3) && m.options.out_channels() == 1 &&
+         onednn_products_take({x, m.weight}) && x.dim() == 4 && x.is_contiguous() && x.numel() > 0;
 }
 
 torch::Tensor one_channel_conv3x3_forward(torch::nn::Conv2dImpl& m, const torch::Tensor& x) {

@@ -1,10 +1,10 @@
 #include "models/kernels/pointwise_conv.h"
 
-#include <ATen/autocast_mode.h>
 #include <ATen/record_function.h>
 
-#include "models/cpu_features.h"
+#include "models/kernels/dense_products.h"
 #include "models/kernels/onednn_gemm.h"
+#include "models/ops.h"
 
 namespace defom::models {
 
@@ -71,15 +71,7 @@ struct PointwiseConv : torch::autograd::Function<PointwiseConv> {
 }  // namespace
 
 bool pointwise_conv_applies(const torch::nn::Conv2dImpl& m, const torch::Tensor& x) {
-  const auto& o = m.options;
-  const auto* pad = c10::get_if<torch::ExpandingArray<2>>(&o.padding());
-  const bool plain_1x1 = pad && (**pad)[0] == 0 && (**pad)[1] == 0 && (*o.kernel_size())[0] == 1 &&
-                         (*o.kernel_size())[1] == 1 && (*o.stride())[0] == 1 &&
-                         (*o.stride())[1] == 1 && (*o.dilation())[0] == 1 &&
-                         (*o.dilation())[1] == 1 && o.groups() == 1;
-  return plain_1x1 && have_onednn_sgemm() && kernel_choice() != KernelChoice::kAten &&
-         !at::autocast::is_cpu_enabled() && x.device().is_cpu() && x.dim() == 4 &&
-         x.scalar_type() == torch::kFloat32 && m.weight.scalar_type() == torch::kFloat32 &&
+  return is_plain_conv(m, 1) && onednn_products_take({x, m.weight}) && x.dim() == 4 &&
          x.is_contiguous() && x.numel() > 0;
 }
 

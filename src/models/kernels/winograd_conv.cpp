@@ -12,6 +12,7 @@
 #include "models/cpu_features.h"
 #include "models/kernels/onednn_gemm.h"
 #include "models/kernels/winograd_transforms.h"
+#include "models/ops.h"
 
 namespace defom::models {
 
@@ -346,14 +347,7 @@ torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torc
 
 torch::Tensor conv_forward(torch::nn::Conv2dImpl& m, const torch::Tensor& x) {
   if (!winograd_enabled()) return m.forward(x);
-  const auto& o = m.options;
-  const auto* pad = c10::get_if<torch::ExpandingArray<2>>(&o.padding());
-  const bool plain_3x3 = pad && (**pad)[0] == 1 && (**pad)[1] == 1 && (*o.kernel_size())[0] == 3 &&
-                         (*o.kernel_size())[1] == 3 && (*o.stride())[0] == 1 &&
-                         (*o.stride())[1] == 1 && (*o.dilation())[0] == 1 &&
-                         (*o.dilation())[1] == 1 && o.groups() == 1 &&
-                         c10::holds_alternative<torch::enumtype::kZeros>(o.padding_mode());
-  return plain_3x3 ? conv3x3(x, m.weight, m.bias) : m.forward(x);
+  return is_plain_conv(m, 3) ? conv3x3(x, m.weight, m.bias) : m.forward(x);
 }
 
 }  // namespace defom::models
