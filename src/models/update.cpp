@@ -2,8 +2,6 @@
 
 #include <algorithm>
 
-#include "models/kernels/one_channel_conv.h"
-#include "models/kernels/pointwise_conv.h"
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
 
@@ -35,7 +33,7 @@ DispHeadImpl::DispHeadImpl(int64_t input_dim, int64_t hidden_dim) {
 // training step's time. Their 3x3 ones go through conv_forward (and the fused z/r gates through
 // conv3x3), which take Winograd F(4x4, 3x3) under model.winograd.
 torch::Tensor DispHeadImpl::forward(const torch::Tensor& x) {
-  return one_channel_conv3x3_forward(*conv2, conv_forward(*conv1, x).relu_());
+  return conv_forward(*conv2, conv_forward(*conv1, x).relu_());
 }
 
 ConvGRUImpl::ConvGRUImpl(int64_t hidden_dim, int64_t input_dim) {
@@ -171,7 +169,7 @@ UpdateOutput MultiUpdateBlockImpl::forward(std::vector<torch::Tensor>& net,
   if (!want_mask) return {torch::Tensor(), disp_head(net[0])};
   // mask = [3x3 conv, ReLU, 1x1 conv] (the reference's nn.Sequential and its state-dict keys).
   const auto hidden = conv_forward(*mask->ptr<nn::Conv2dImpl>(0), net[0]).relu_();
-  return {0.25 * pointwise_conv_forward(*mask->ptr<nn::Conv2dImpl>(2), hidden), disp_head(net[0])};
+  return {0.25 * mask->ptr<nn::Conv2dImpl>(2)->forward(hidden), disp_head(net[0])};
 }
 
 }  // namespace defom::models

@@ -60,14 +60,6 @@ void count_op(const at::RecordFunction& fn) {
     const auto in = inputs[0].toTensor().sizes();
     const auto w = inputs[1].toTensor().sizes();
     if (in.size() == 4 && w.size() == 4) g_flops += 2.0 * in[0] * w[0] * in[2] * in[3] * in[1] * 9;
-  } else if (name == "defom::conv1x1" && inputs.size() >= 2) {  // x (N, C, H, W), W (Co, C)
-    const auto x = inputs[0].toTensor();
-    const auto w = inputs[1].toTensor().sizes();
-    if (w.size() == 2) g_flops += 2.0 * x.numel() * w[0];
-  } else if (name == "defom::conv3x3_to_one" && inputs.size() >= 2) {  // W9 (9, C): 9 C per pixel
-    const auto x = inputs[0].toTensor();
-    const auto w = inputs[1].toTensor().sizes();
-    if (w.size() == 2) g_flops += 2.0 * x.numel() * w[0];
   } else if (name == "defom::linear" && inputs.size() >= 2) {  // x (..., K) W^T, W (N, K)
     const auto x = inputs[0].toTensor();
     const auto w = inputs[1].toTensor().sizes();

@@ -14,8 +14,7 @@ namespace defom::models {
 
 // Whether products of these tensors may run on oneDNN's sgemm at all: oneDNN built in,
 // kernel_choice() not aten, no autocast (its bf16 casts would be bypassed), and the defined ones
-// float32 CPU tensors. The hand-written convolutions on it (pointwise_conv.h,
-// one_channel_conv.h) ask this.
+// float32 CPU tensors.
 bool onednn_products_take(std::initializer_list<torch::Tensor> tensors);
 
 // onednn_products_take, and no graph to record (grad mode off, or none requires grad).
