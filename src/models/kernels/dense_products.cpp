@@ -9,21 +9,15 @@
 
 namespace defom::models {
 
-bool onednn_products_take(std::initializer_list<torch::Tensor> tensors) {
+bool dense_products_on_onednn(std::initializer_list<torch::Tensor> tensors) {
   if (!have_onednn_sgemm() || kernel_choice() == KernelChoice::kAten ||
       at::autocast::is_cpu_enabled())
     return false;
+  const bool grad = torch::GradMode::is_enabled();
   for (const auto& t : tensors) {
-    if (t.defined() && (!t.device().is_cpu() || t.scalar_type() != torch::kFloat32)) return false;
-  }
-  return true;
-}
-
-bool dense_products_on_onednn(std::initializer_list<torch::Tensor> tensors) {
-  if (!onednn_products_take(tensors)) return false;
-  if (!torch::GradMode::is_enabled()) return true;
-  for (const auto& t : tensors) {
-    if (t.defined() && t.requires_grad()) return false;
+    if (!t.defined()) continue;
+    if (!t.device().is_cpu() || t.scalar_type() != torch::kFloat32) return false;
+    if (grad && t.requires_grad()) return false;
   }
   return true;
 }

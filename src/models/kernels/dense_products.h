@@ -12,12 +12,9 @@
 
 namespace defom::models {
 
-// Whether products of these tensors may run on oneDNN's sgemm at all: oneDNN built in,
-// kernel_choice() not aten, no autocast (its bf16 casts would be bypassed), and the defined ones
-// float32 CPU tensors.
-bool onednn_products_take(std::initializer_list<torch::Tensor> tensors);
-
-// onednn_products_take, and no graph to record (grad mode off, or none requires grad).
+// Whether the products of these tensors take oneDNN: oneDNN built in, kernel_choice() not aten,
+// no autocast (its bf16 casts would be bypassed), the defined ones float32 CPU tensors, and no
+// graph to record (grad mode off, or none requires grad).
 bool dense_products_on_onednn(std::initializer_list<torch::Tensor> tensors);
 
 // m(x): x W^T + b (bias first, as ATen's addmm), on oneDNN where dense_products_on_onednn.

@@ -12,7 +12,6 @@
 #include "models/cpu_features.h"
 #include "models/kernels/onednn_gemm.h"
 #include "models/kernels/winograd_transforms.h"
-#include "models/ops.h"
 
 namespace defom::models {
 
@@ -21,12 +20,6 @@ namespace {
 thread_local WinogradProducts t_products = WinogradProducts::kDefault;
 
 bool products_on_onednn() { return have_onednn_sgemm() && t_products != WinogradProducts::kAten; }
-
-// oneDNN's sgemm with alpha 1.
-void sgemm(char transa, char transb, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
-           const float* B, int64_t ldb, float beta, float* C, int64_t ldc) {
-  onednn_sgemm(transa, transb, M, N, K, 1.f, A, lda, B, ldb, beta, C, ldc);
-}
 
 using winograd::Geometry;
 using winograd::kFreq;
@@ -138,8 +131,8 @@ torch::Tensor filter_grad_to_weights(const torch::Tensor& dU) {
   if (products_on_onednn()) {
     auto gw = torch::empty({Co, C, 3, 3}, dU.options());
     const int64_t n = Co * C;
-    sgemm('T', 'N', n, 9, kFreq, dU.data_ptr<float>(), n, G.data_ptr<float>(), 9, 0.f,
-          gw.data_ptr<float>(), 9);
+    onednn_sgemm('T', 'N', n, 9, kFreq, 1.f, dU.data_ptr<float>(), n, G.data_ptr<float>(), 9, 0.f,
+                 gw.data_ptr<float>(), 9);
     return gw;
   }
   return torch::mm(dU.view({kFreq, Co * C}).t(), G).view({Co, C, 3, 3});
@@ -196,8 +189,8 @@ void frequency_products(const torch::Tensor& A, const torch::Tensor& B, bool tra
     const int64_t lda = A.stride(1), ldb = B.stride(1), ldc = C.stride(1);
     at::parallel_for(0, kFreq, 1, [&](int64_t f0, int64_t f1) {
       for (int64_t f = f0; f < f1; ++f) {
-        sgemm('N', transpose_b ? 'T' : 'N', M, N, K, a + f * sa, lda, b + f * sb, ldb,
-              accumulate ? 1.f : 0.f, c + f * sc, ldc);
+        onednn_sgemm('N', transpose_b ? 'T' : 'N', M, N, K, 1.f, a + f * sa, lda, b + f * sb, ldb,
+                     accumulate ? 1.f : 0.f, c + f * sc, ldc);
       }
     });
     return;
@@ -347,7 +340,14 @@ torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torc
 
 torch::Tensor conv_forward(torch::nn::Conv2dImpl& m, const torch::Tensor& x) {
   if (!winograd_enabled()) return m.forward(x);
-  return is_plain_conv(m, 3) ? conv3x3(x, m.weight, m.bias) : m.forward(x);
+  const auto& o = m.options;
+  const auto* pad = c10::get_if<torch::ExpandingArray<2>>(&o.padding());
+  const bool plain_3x3 = pad && (**pad)[0] == 1 && (**pad)[1] == 1 && (*o.kernel_size())[0] == 3 &&
+                         (*o.kernel_size())[1] == 3 && (*o.stride())[0] == 1 &&
+                         (*o.stride())[1] == 1 && (*o.dilation())[0] == 1 &&
+                         (*o.dilation())[1] == 1 && o.groups() == 1 &&
+                         c10::holds_alternative<torch::enumtype::kZeros>(o.padding_mode());
+  return plain_3x3 ? conv3x3(x, m.weight, m.bias) : m.forward(x);
 }
 
 }  // namespace defom::models
