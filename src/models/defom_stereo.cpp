@@ -190,6 +190,8 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   // model.winograd: the encoders' and update blocks' 3x3 convolutions by F(4x4, 3x3), in
   // an fp32 NCHW model (it takes NCHW input; a channels-last model would reorder every one).
   const WinogradScope winograd(winograd_applies(cfg, channels_last));
+  // The weights may have changed since the last forward in ways no version counter saw.
+  if (winograd_enabled()) clear_winograd_filter_cache();
 
   DefomEncoderOutput dav2;
   StageRange t_dav2("defom::dav2");

@@ -1,6 +1,7 @@
 #include "models/update.h"
 
 #include <algorithm>
+#include <optional>
 
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
@@ -48,22 +49,23 @@ std::pair<torch::Tensor, torch::Tensor> ConvGRUImpl::zr_weight_and_bias() {
   const bool autograd = torch::GradMode::is_enabled() &&
                         std::any_of(parts.begin(), parts.end(),
                                     [](const torch::Tensor* t) { return t->requires_grad(); });
-  if (autograd) {  // gradients must reach convz and convr: a fresh concatenation
-    return {torch::cat({convz->weight, convr->weight}, 0),
-            torch::cat({convz->bias, convr->bias}, 0)};
-  }
   std::array<const void*, 4> ptrs{};
   std::array<int64_t, 4> versions{};
   for (size_t i = 0; i < parts.size(); ++i) {
     ptrs[i] = parts[i]->data_ptr();
     versions[i] = parts[i]->_version();
   }
-  if (!zr_weight_.defined() || ptrs != zr_ptrs_ || versions != zr_versions_) {
-    torch::NoGradGuard no_grad;
+  if (!zr_weight_.defined() || ptrs != zr_ptrs_ || versions != zr_versions_ ||
+      autograd != zr_autograd_) {
+    // With autograd the concatenation is a node of the graph: every iteration's gradient reaches
+    // convz and convr through it (autograd sums them before its one backward).
+    std::optional<torch::NoGradGuard> no_grad;
+    if (!autograd) no_grad.emplace();
     zr_weight_ = torch::cat({convz->weight, convr->weight}, 0);
     zr_bias_ = torch::cat({convz->bias, convr->bias}, 0);
     zr_ptrs_ = ptrs;
     zr_versions_ = versions;
+    zr_autograd_ = autograd;
   }
   return {zr_weight_, zr_bias_};
 }

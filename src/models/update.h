@@ -30,12 +30,15 @@ struct ConvGRUImpl : torch::nn::Module {
  private:
   // [convz; convr] stacked: z and r read the same input, so they run as one convolution.
   std::pair<torch::Tensor, torch::Tensor> zr_weight_and_bias();
-  // Without autograd the stacked weight is kept while convz and convr are unchanged: the same
-  // storage at the same version (loading, optimizer steps, layout or dtype changes all change
-  // one of them). Not a parameter: the state dict keeps convz and convr.
+  // The stacked weight is kept while convz and convr are unchanged: the same storage at the
+  // same version (loading, optimizer steps, layout or dtype changes all change one of them), and
+  // the same grad mode. With autograd, one concatenation serves all the forward's iterations
+  // (not one copy each, saved for each backward), and the Winograd filter transform of it is
+  // computed once (winograd_conv.cpp). Not a parameter: the state dict keeps convz and convr.
   torch::Tensor zr_weight_, zr_bias_;
   std::array<const void*, 4> zr_ptrs_{};
   std::array<int64_t, 4> zr_versions_{};
+  bool zr_autograd_ = false;
 };
 TORCH_MODULE(ConvGRU);
 

@@ -280,5 +280,47 @@ TEST(WinogradConv, InferenceModeThenTraining) {
   EXPECT_LT(rel(gw, gd), 1e-5);
 }
 
+// The transformed filters are kept from a weight's second use (the update block's convolutions run
+// once per iteration) while the weight is unchanged: an in-place change (version) or new data
+// (set_data) recompute them, and the gradients of a weight used three times are conv2d's.
+TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
+  torch::manual_seed(3);
+  const auto x = torch::randn({1, 16, 12, 12});
+  auto w = (torch::randn({16, 16, 3, 3}) * 0.2).requires_grad_();
+  const auto reference = [&](const torch::Tensor& weight) {
+    return torch::conv2d(x.to(torch::kFloat64), weight.detach().to(torch::kFloat64), {}, 1, 1);
+  };
+  const int64_t t0 = winograd_filter_transforms();
+  // Three uses in a row, as three iterations: two transforms (the first use does not keep it).
+  auto y = x;
+  for (int i = 0; i < 3; ++i) y = conv3x3_winograd(y, w, {});
+  EXPECT_EQ(winograd_filter_transforms() - t0, 2);
+  const auto gw = torch::autograd::grad({y.square().sum()}, {w})[0];
+  EXPECT_EQ(winograd_filter_transforms() - t0, 4);  // the flipped filters likewise
+  {
+    const auto wd = w.detach().to(torch::kFloat64).requires_grad_();
+    auto yd = x.to(torch::kFloat64);
+    for (int i = 0; i < 3; ++i) yd = torch::conv2d(yd, wd, {}, 1, 1);
+    const auto gd = torch::autograd::grad({yd.square().sum()}, {wd})[0];
+    EXPECT_LT(rel(y, yd), 1e-5);
+    EXPECT_LT(rel(gw, gd), 1e-5);
+  }
+  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 1e-5);
+  EXPECT_EQ(winograd_filter_transforms() - t0, 4);  // a hit
+  {
+    torch::NoGradGuard ng;
+    w.mul_(-1);  // in place: a new version
+  }
+  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 1e-5);
+  EXPECT_EQ(winograd_filter_transforms() - t0, 5);
+  conv3x3_winograd(x, w, {});
+  w.set_data(torch::randn({16, 16, 3, 3}));  // new data, the same version
+  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 1e-5);
+  const int64_t t1 = winograd_filter_transforms();
+  clear_winograd_filter_cache();
+  conv3x3_winograd(x, w, {});
+  EXPECT_EQ(winograd_filter_transforms() - t1, 1);
+}
+
 }  // namespace
 }  // namespace defom::models

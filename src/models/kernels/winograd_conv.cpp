@@ -4,6 +4,11 @@
 #include <ATen/record_function.h>
 
 #include <algorithm>
+#include <atomic>
+#include <iterator>
+#include <mutex>
+#include <unordered_map>
+#include <utility>
 #include <vector>
 #if defined(__SSE2__)
 #include <immintrin.h>
@@ -120,6 +125,77 @@ torch::Tensor filter_transform_matrix() {
 torch::Tensor filter_transform(const torch::Tensor& w) {
   const int64_t Co = w.size(0), C = w.size(1);
   return torch::mm(filter_transform_matrix(), w.reshape({Co * C, 9}).t()).view({kFreq, Co, C});
+}
+
+// U of w, or of the flipped weights the input gradient convolves with (`for_input_grad`: w rotated
+// by 180 degrees, its channels swapped), kept from a weight's second use while it is unchanged. The
+// update block's convolutions run with the same weights in every iteration of a forward and of its
+// backward, and transforming them is not free (256 x 384: ~0.7 ms, ~1.2 ms flipped, on the AVX-512
+// host; about 0.17 s of a training step with 18 iterations, all but one of them repeated). An entry
+// is valid for the same tensor (its TensorImpl, held by a weak reference, which keeps the address
+// from being reused until the entry goes), the same version (any in-place change through the tensor
+// or its detach()) and the same data pointer (set_data); DEFOMStereo's forward also empties the
+// cache (clear_winograd_filter_cache), so a write that bypasses all three (.data(), raw pointers)
+// lasts at most until the next forward. Inference tensors have no version counter: never cached.
+class FilterCache {
+ public:
+  torch::Tensor get(const torch::Tensor& w, bool for_input_grad) {
+    if (w.is_inference()) return transform(w, for_input_grad);
+    const auto key = std::make_pair(w.unsafeGetTensorImpl(), for_input_grad);
+    const uint32_t version = w._version();
+    bool seen = false;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      auto it = entries_.find(key);
+      seen =
+          it != entries_.end() && it->second.version == version && it->second.data == w.data_ptr();
+      if (seen && it->second.U.defined()) return it->second.U;
+    }
+    auto U = transform(w, for_input_grad);
+    std::lock_guard<std::mutex> lock(mu_);
+    // Drop the entries of weights that no longer exist (their addresses can then be reused).
+    for (auto it = entries_.begin(); it != entries_.end();)
+      it = it->second.tensor.expired() ? entries_.erase(it) : std::next(it);
+    // Kept from the second use on: most of the model's weights are used once per forward (the
+    // encoders', the DPT heads'), and their transforms would only take memory.
+    entries_.insert_or_assign(
+        key, Entry{Weak(w.getIntrusivePtr()), version, w.data_ptr(), seen ? U : torch::Tensor()});
+    return U;
+  }
+  void clear() {
+    std::lock_guard<std::mutex> lock(mu_);
+    entries_.clear();
+  }
+
+ private:
+  static torch::Tensor transform(const torch::Tensor& w, bool for_input_grad) {
+    ++computed;
+    // The transposed convolution of a stride-1, padding-1 3x3 filter is the same correlation
+    // with the filter rotated by 180 degrees and its channels swapped.
+    return filter_transform(for_input_grad ? w.flip({2, 3}).transpose(0, 1).contiguous() : w);
+  }
+  using Weak = c10::weak_intrusive_ptr<c10::TensorImpl, c10::UndefinedTensorImpl>;
+  struct Entry {
+    Weak tensor;
+    uint32_t version;
+    const void* data;
+    torch::Tensor U;  // undefined until the second use
+  };
+  struct KeyHash {
+    size_t operator()(const std::pair<const c10::TensorImpl*, bool>& k) const {
+      return std::hash<const void*>()(k.first) ^ static_cast<size_t>(k.second);
+    }
+  };
+  std::mutex mu_;
+  std::unordered_map<std::pair<const c10::TensorImpl*, bool>, Entry, KeyHash> entries_;
+
+ public:
+  static inline std::atomic<int64_t> computed{0};
+};
+
+FilterCache& filter_cache() {
+  static FilterCache cache;
+  return cache;
 }
 
 // The weight gradient (Co, C, 3, 3) from dU (36, Co, C): dw = (G (x) G)^T dU per filter. On
@@ -249,7 +325,7 @@ struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
     RECORD_FUNCTION("defom::winograd_conv3x3", std::vector<c10::IValue>({x, w}));
     // x, not its transform, is kept: the transform is 2.25x its size and cheap to redo.
     ctx->save_for_backward({x, w});
-    return winograd_forward(x, filter_transform(w), b.contiguous());
+    return winograd_forward(x, filter_cache().get(w, /*for_input_grad=*/false), b.contiguous());
   }
 
   static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
@@ -260,12 +336,8 @@ struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
     const auto gy = grads[0].contiguous();
     RECORD_FUNCTION("defom::winograd_conv3x3_backward", std::vector<c10::IValue>({x, gy}));
     torch::Tensor gx, gw, gb;
-    if (ctx->needs_input_grad(0)) {
-      // The transposed convolution of a stride-1, padding-1 3x3 filter is the same correlation
-      // with the filter rotated by 180 degrees and its channels swapped.
-      const auto wt = w.flip({2, 3}).transpose(0, 1).contiguous();
-      gx = winograd_forward(gy, filter_transform(wt), torch::Tensor());
-    }
+    if (ctx->needs_input_grad(0))
+      gx = winograd_forward(gy, filter_cache().get(w, /*for_input_grad=*/true), torch::Tensor());
     if (ctx->needs_input_grad(1)) {
       gw = filter_grad_to_weights(
           winograd_filter_grad(x, gy, ctx->needs_input_grad(2) ? &gb : nullptr));
@@ -309,6 +381,9 @@ torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
   return WinogradConv3x3::apply(x, w.contiguous(),
                                 b.defined() ? b : torch::zeros({w.size(0)}, w.options()));
 }
+
+void clear_winograd_filter_cache() { filter_cache().clear(); }
+int64_t winograd_filter_transforms() { return FilterCache::computed.load(); }
 
 WinogradProducts winograd_products() {
   return products_on_onednn() ? WinogradProducts::kOneDnn : WinogradProducts::kAten;

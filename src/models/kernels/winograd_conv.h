@@ -53,6 +53,13 @@ class WinogradProductsScope {
 torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
                                const torch::Tensor& b);
 
+// conv3x3_winograd keeps the transformed filters of each weight used more than once while the
+// weight is unchanged (the same tensor, version and data: winograd_conv.cpp); this empties that
+// cache (DEFOMStereo's forward calls it first). winograd_filter_transforms() counts the filter
+// transforms computed in this process (the rest came from the cache).
+void clear_winograd_filter_cache();
+int64_t winograd_filter_transforms();
+
 // Whether conv3x3 below takes the Winograd path (where it applies) on this thread: off unless a
 // WinogradScope says otherwise, and off under kernel_choice() aten (models/cpu_features.h).
 // DEFOMStereo's forward opens one with model.winograd in an NCHW model (a channels-last model keeps
