@@ -236,6 +236,52 @@ INSTANTIATE_TEST_SUITE_P(Norms, NormActKernel,
                                   (info.param.channels_last ? "" : "Nchw");
                          });
 
+// In training (autograd on, NCHW float32) an instance norm and its ReLU are one autograd function
+// (norm_act.cpp): its output is ATen's own, bit for bit; its input gradient against ATen's in
+// float64, ATen's own float32 error printed beside it. Measured 1.2e-7 and 1.0e-7 relative to the
+// largest value (with and without the ReLU; ATen's the same); the kernel is plain C++ compiled
+// for the baseline ISA, so the same on every CPU kind.
+TEST(NormActKernel, TrainingInstanceNormMatchesFloat64) {
+  KernelsScope kernels(KernelChoice::kAuto);
+  torch::manual_seed(11);
+  auto norm = defom::models::make_norm("instance", 24);
+  // A plane of 37 x 53 (not a multiple of the 16 lanes) and an offset mean, as after a convolution.
+  const auto x0 = torch::randn({2, 24, 37, 53}) * 3 + 1;
+  const auto gy = torch::randn({2, 24, 37, 53});
+  for (bool relu : {true, false}) {
+    auto x = x0.clone().requires_grad_(true);
+    ASSERT_EQ(defom::models::norm_act_path(norm, x), KernelPath::kGeneric);
+    auto y = defom::models::norm_act(norm, x, relu);
+    EXPECT_NE(y.data_ptr(), x.data_ptr());  // a new output: x is saved for the backward
+    y.backward(gy);
+    // float64 reference through ATen's own autograd.
+    auto x64 = x0.to(torch::kFloat64).requires_grad_(true);
+    auto y64 = torch::instance_norm(x64, {}, {}, {}, {}, true, 0.0, 1e-5, false);
+    if (relu) y64 = torch::relu(y64);
+    y64.backward(gy.to(torch::kFloat64));
+    // ATen in float32 for scale.
+    auto x32 = x0.clone().requires_grad_(true);
+    auto y32 = torch::instance_norm(x32, {}, {}, {}, {}, true, 0.0, 1e-5, false);
+    if (relu) y32 = torch::relu(y32);
+    y32.backward(gy);
+    const auto err = [](const torch::Tensor& a, const torch::Tensor& ref) {
+      return (a.to(torch::kFloat64) - ref).abs().max().item<double>() /
+             ref.abs().max().item<double>();
+    };
+    const double ey = err(y, y64), eg = err(x.grad(), x64.grad());
+    std::cout << (relu ? "relu" : "no relu") << ": y " << ey << " (ATen " << err(y32, y64)
+              << "), dx " << eg << " (ATen " << err(x32.grad(), x64.grad()) << ")\n";
+    EXPECT_TRUE(torch::equal(y, y32)) << ey;
+    EXPECT_LT(eg, 2.5e-7);
+  }
+  // Not for channels-last, bf16, or under kernel_choice() aten: ATen's autograd.
+  auto xc = x0.contiguous(torch::MemoryFormat::ChannelsLast).requires_grad_(true);
+  EXPECT_EQ(defom::models::norm_act_path(norm, xc), KernelPath::kAten);
+  KernelsScope aten(KernelChoice::kAten);
+  auto x = x0.clone().requires_grad_(true);
+  EXPECT_EQ(defom::models::norm_act_path(norm, x), KernelPath::kAten);
+}
+
 }  // namespace
 
 namespace {

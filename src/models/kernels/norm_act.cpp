@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <utility>
 #include <vector>
 
@@ -128,6 +129,118 @@ void instance_stats_nchw(const T* x, int64_t B, int64_t C, int64_t HW, double ep
   });
 }
 
+// 16 floats in GCC's generic vectors (lowered to whatever this file is compiled for: the baseline
+// ISA). Written out because GCC vectorises neither a float sum (it may not reorder it) nor a
+// select whose load is conditional: the plain loops took 11.6 ns per value, these 0.74 (one core
+// of the AVX-512 host).
+typedef float Vec16 __attribute__((vector_size(64)));
+typedef int32_t Mask16 __attribute__((vector_size(64)));
+constexpr int64_t kVec = 16;
+
+// The instance norm's backward sums over one plane: sum g and sum g x_hat with x_hat = x sc + sh
+// and g = gy, or gy [y > 0] after a ReLU (y its output). In 16 float lanes added into double every
+// 4096 values (as exact as one double sum at these plane sizes, <= 2^17 values).
+inline void backward_sums(const float* x, const float* y, const float* gy, int64_t n, float sc,
+                          float sh, bool relu, double& sum_g, double& sum_gx) {
+  constexpr int64_t kBlock = 4096;
+  sum_g = 0, sum_gx = 0;
+  for (int64_t b0 = 0; b0 < n; b0 += kBlock) {
+    const int64_t b1 = std::min(n, b0 + kBlock);
+    Vec16 a = {}, b = {};
+    int64_t i = b0;
+    for (; i + kVec <= b1; i += kVec) {
+      Vec16 xv, yv, gv;
+      std::memcpy(&xv, x + i, sizeof xv);
+      std::memcpy(&gv, gy + i, sizeof gv);
+      Vec16 g = gv;
+      if (relu) {
+        std::memcpy(&yv, y + i, sizeof yv);
+        g = reinterpret_cast<Vec16>(reinterpret_cast<Mask16>(gv) & (yv > 0.f));
+      }
+      const Vec16 xh = xv * sc + sh;
+      a += g;
+      b += g * xh;
+    }
+    for (int64_t l = 0; l < kVec; ++l) sum_g += a[l], sum_gx += b[l];
+    for (; i < b1; ++i) {
+      const float xh = x[i] * sc + sh, gv = gy[i];
+      const float g = relu && !(y[i] > 0.f) ? 0.f : gv;
+      sum_g += g;
+      sum_gx += g * xh;
+    }
+  }
+}
+
+// Instance norm (no affine, no running statistics) and optionally a ReLU as one autograd function
+// on NCHW float32 (training; the Winograd and direct NCHW models' encoders). The forward is ATen's
+// own (native_batch_norm over the (1, N C, H, W) view, as torch::instance_norm runs it, and the
+// ReLU in place): the same values as the reference's. The backward replaces ATen's
+// threshold_backward and native_batch_norm_backward (eight full-resolution passes, two outputs)
+// by five passes and one output; on the AVX-512 host those two were ~0.6 s of a 10.5 s training
+// step. With x_hat = x * rstd - mean * rstd and the ReLU's mask from its output y (ATen's test):
+//   g = dy [y > 0],  dx = rstd (g - mean(g) - x_hat mean(g x_hat))   (per plane).
+// Saves x and y, which ATen keeps too (y is the next convolution's saved input).
+struct InstanceNormRelu : torch::autograd::Function<InstanceNormRelu> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
+                               double eps, bool relu) {
+    const int64_t B = x.size(0), C = x.size(1);
+    auto [y, mean, invstd] = at::native_batch_norm(x.view({1, B * C, x.size(2), x.size(3)}), {}, {},
+                                                   {}, {}, /*training=*/true, 0.0, eps);
+    y = y.view(x.sizes());
+    if (relu) y.relu_();
+    ctx->save_for_backward({x, y});
+    ctx->saved_data["scale"] = invstd;
+    ctx->saved_data["shift"] = -mean * invstd;
+    ctx->saved_data["relu"] = relu;
+    return y;
+  }
+
+  static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
+                                               torch::autograd::tensor_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const auto& x = saved[0];
+    const auto& y = saved[1];
+    const auto scale = ctx->saved_data["scale"].toTensor().contiguous();
+    const auto shift = ctx->saved_data["shift"].toTensor().contiguous();
+    const bool relu = ctx->saved_data["relu"].toBool();
+    const auto gy = grads[0].contiguous();
+    const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
+    auto gx = torch::empty_like(x);
+    const float* px = x.data_ptr<float>();
+    const float* py = y.data_ptr<float>();
+    const float* pg = gy.data_ptr<float>();
+    const float* psc = scale.data_ptr<float>();
+    const float* psh = shift.data_ptr<float>();
+    float* pgx = gx.data_ptr<float>();
+    at::parallel_for(0, B * C, 1, [&](int64_t begin, int64_t end) {
+      for (int64_t bc = begin; bc < end; ++bc) {
+        const float sc = psc[bc], sh = psh[bc];
+        const float* __restrict xi = px + bc * HW;
+        const float* __restrict yi = py + bc * HW;
+        const float* __restrict gi = pg + bc * HW;
+        float* __restrict dxi = pgx + bc * HW;
+        double sum_g, sum_gx;
+        backward_sums(xi, yi, gi, HW, sc, sh, relu, sum_g, sum_gx);
+        const float mg = static_cast<float>(sum_g / static_cast<double>(HW));
+        const float mgx = static_cast<float>(sum_gx / static_cast<double>(HW));
+        // The select's loads first: GCC vectorises a select, not a conditional load.
+        for (int64_t p = 0; p < HW; ++p) {
+          const float xh = xi[p] * sc + sh, gv = gi[p], yv = yi[p];
+          const float g = relu && !(yv > 0.f) ? 0.f : gv;
+          dxi[p] = sc * (g - mg - xh * mgx);
+        }
+      }
+    });
+    return {gx, torch::Tensor(), torch::Tensor()};
+  }
+};
+
+// Whether `norm` is an instance norm the fused kernels compute (no affine, no running statistics).
+bool plain_instance_norm(const Norm& norm) {
+  auto* in = norm.instance();
+  return in && !in->options.affine() && !in->options.track_running_stats();
+}
+
 }  // namespace
 
 Norm::Norm(nn::AnyModule module)
@@ -135,14 +248,22 @@ Norm::Norm(nn::AnyModule module)
       instance_(module_.ptr()->as<nn::InstanceNorm2d>()),
       batch_(module_.ptr()->as<SyncBatchNorm2d>()) {}
 
+namespace {
+bool training_kernel_applies(const Norm& norm, const torch::Tensor& x) {
+  return kernel_choice() != KernelChoice::kAten && torch::GradMode::is_enabled() &&
+         x.requires_grad() && x.dim() == 4 && x.scalar_type() == torch::kFloat32 &&
+         x.is_contiguous() && plain_instance_norm(norm);
+}
+}  // namespace
+
 KernelPath norm_act_path(const Norm& norm, const torch::Tensor& x) {
+  if (training_kernel_applies(norm, x)) return KernelPath::kGeneric;
   const bool fast = kernel_choice() != KernelChoice::kAten && x.dim() == 4 &&
                     (x.scalar_type() == torch::kFloat32 || x.scalar_type() == torch::kBFloat16) &&
                     (x.is_contiguous(torch::MemoryFormat::ChannelsLast) || x.is_contiguous()) &&
                     !(torch::GradMode::is_enabled() && x.requires_grad());
-  auto* in = norm.instance();
   auto* bn = norm.batch();
-  const bool fast_in = fast && in && !in->options.affine() && !in->options.track_running_stats();
+  const bool fast_in = fast && plain_instance_norm(norm);
   const bool fast_bn =
       fast && bn && !bn->is_training() && bn->options.track_running_stats() && bn->options.affine();
   return fast_in || fast_bn ? KernelPath::kGeneric : KernelPath::kAten;
@@ -152,6 +273,7 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
   auto* in = norm.instance();
   auto* bn = norm.batch();
   const bool fast_in = in != nullptr;  // else an eval-mode batch norm (norm_act_path)
+  if (training_kernel_applies(norm, x)) return InstanceNormRelu::apply(x, in->options.eps(), relu);
   if (norm_act_path(norm, x) == KernelPath::kAten) {
     // ATen's instance norm answers channels-last input in NCHW; bring it back so the next
     // convolution (and, in training, its backward) does not reorder.

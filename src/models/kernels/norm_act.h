@@ -36,6 +36,9 @@ class Norm {
 // overwrites x (the callers pass fresh convolution outputs): ATen's instance norm returns NCHW
 // from channels-last input, which made every following convolution reorder its input; in NCHW
 // the fused pass saves ATen's separate output and ReLU passes over full-resolution maps.
+// With autograd, on an NCHW-contiguous float32 tensor and such an instance norm, one autograd
+// function for both (ATen's forward, a new output; its own backward, two passes per plane:
+// norm_act.cpp).
 // Otherwise (or under kernel_choice() aten) the module's own forward (ATen), then torch::relu.
 torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu);
 
