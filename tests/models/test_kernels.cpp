@@ -239,8 +239,10 @@ INSTANTIATE_TEST_SUITE_P(Norms, NormActKernel,
 // In training (autograd on, NCHW float32) an instance norm and its ReLU are one autograd function
 // (norm_act.cpp): its output is ATen's own, bit for bit; its input gradient against ATen's in
 // float64, ATen's own float32 error printed beside it. Measured 1.2e-7 and 1.0e-7 relative to the
-// largest value (with and without the ReLU; ATen's the same); the kernel is plain C++ compiled
-// for the baseline ISA, so the same on every CPU kind.
+// largest value (with and without the ReLU; ATen's the same) on the AVX-512 host. The backward
+// is plain C++ compiled for the baseline ISA, the same rounding on every CPU kind; the mean and
+// rstd it uses are ATen's, whose AVX2 and AVX-512 kernels sum in another order, a difference of
+// the same size as these figures, not larger.
 TEST(NormActKernel, TrainingInstanceNormMatchesFloat64) {
   KernelsScope kernels(KernelChoice::kAuto);
   torch::manual_seed(11);

@@ -282,7 +282,10 @@ TEST(WinogradConv, InferenceModeThenTraining) {
 
 // The transformed filters are kept from a weight's second use (the update block's convolutions run
 // once per iteration) while the weight is unchanged: an in-place change (version) or new data
-// (set_data) recompute them, and the gradients of a weight used three times are conv2d's.
+// (set_data) recompute them, and the gradients of a weight used three times are conv2d's. Bounds:
+// the suite's Winograd-against-float64 5e-6 (measured here 1.8e-6 for three chained convolutions,
+// 1.3e-6 for their weight gradient, 1.1e-6 for one, on the AVX-512 host); a stale transform is
+// off by O(1).
 TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
   torch::manual_seed(3);
   const auto x = torch::randn({1, 16, 12, 12});
@@ -302,20 +305,20 @@ TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
     auto yd = x.to(torch::kFloat64);
     for (int i = 0; i < 3; ++i) yd = torch::conv2d(yd, wd, {}, 1, 1);
     const auto gd = torch::autograd::grad({yd.square().sum()}, {wd})[0];
-    EXPECT_LT(rel(y, yd), 1e-5);
-    EXPECT_LT(rel(gw, gd), 1e-5);
+    EXPECT_LT(rel(y, yd), 5e-6);
+    EXPECT_LT(rel(gw, gd), 5e-6);
   }
-  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 1e-5);
+  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 5e-6);
   EXPECT_EQ(winograd_filter_transforms() - t0, 4);  // a hit
   {
     torch::NoGradGuard ng;
     w.mul_(-1);  // in place: a new version
   }
-  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 1e-5);
+  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 5e-6);
   EXPECT_EQ(winograd_filter_transforms() - t0, 5);
   conv3x3_winograd(x, w, {});
   w.set_data(torch::randn({16, 16, 3, 3}));  // new data, the same version
-  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 1e-5);
+  EXPECT_LT(rel(conv3x3_winograd(x, w, {}), reference(w)), 5e-6);
   const int64_t t1 = winograd_filter_transforms();
   clear_winograd_filter_cache();
   conv3x3_winograd(x, w, {});

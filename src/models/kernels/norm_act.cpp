@@ -223,11 +223,14 @@ struct InstanceNormRelu : torch::autograd::Function<InstanceNormRelu> {
         backward_sums(xi, yi, gi, HW, sc, sh, relu, sum_g, sum_gx);
         const float mg = static_cast<float>(sum_g / static_cast<double>(HW));
         const float mgx = static_cast<float>(sum_gx / static_cast<double>(HW));
-        // The select's loads first: GCC vectorises a select, not a conditional load.
-        for (int64_t p = 0; p < HW; ++p) {
-          const float xh = xi[p] * sc + sh, gv = gi[p], yv = yi[p];
-          const float g = relu && !(yv > 0.f) ? 0.f : gv;
-          dxi[p] = sc * (g - mg - xh * mgx);
+        if (relu) {
+          // The select's loads first: GCC vectorises a select, not a conditional load.
+          for (int64_t p = 0; p < HW; ++p) {
+            const float xh = xi[p] * sc + sh, gv = gi[p], yv = yi[p];
+            dxi[p] = sc * ((yv > 0.f ? gv : 0.f) - mg - xh * mgx);
+          }
+        } else {  // no mask: y is not read
+          for (int64_t p = 0; p < HW; ++p) dxi[p] = sc * (gi[p] - mg - (xi[p] * sc + sh) * mgx);
         }
       }
     });
@@ -241,20 +244,19 @@ bool plain_instance_norm(const Norm& norm) {
   return in && !in->options.affine() && !in->options.track_running_stats();
 }
 
+// Whether norm_act takes InstanceNormRelu: training (a graph is recorded) on NCHW float32.
+bool training_kernel_applies(const Norm& norm, const torch::Tensor& x) {
+  return kernel_choice() != KernelChoice::kAten && torch::GradMode::is_enabled() &&
+         x.requires_grad() && x.dim() == 4 && x.scalar_type() == torch::kFloat32 &&
+         x.is_contiguous() && plain_instance_norm(norm);
+}
+
 }  // namespace
 
 Norm::Norm(nn::AnyModule module)
     : module_(std::move(module)),
       instance_(module_.ptr()->as<nn::InstanceNorm2d>()),
       batch_(module_.ptr()->as<SyncBatchNorm2d>()) {}
-
-namespace {
-bool training_kernel_applies(const Norm& norm, const torch::Tensor& x) {
-  return kernel_choice() != KernelChoice::kAten && torch::GradMode::is_enabled() &&
-         x.requires_grad() && x.dim() == 4 && x.scalar_type() == torch::kFloat32 &&
-         x.is_contiguous() && plain_instance_norm(norm);
-}
-}  // namespace
 
 KernelPath norm_act_path(const Norm& norm, const torch::Tensor& x) {
   if (training_kernel_applies(norm, x)) return KernelPath::kGeneric;
