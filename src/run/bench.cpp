@@ -60,6 +60,10 @@ void count_op(const at::RecordFunction& fn) {
     const auto in = inputs[0].toTensor().sizes();
     const auto w = inputs[1].toTensor().sizes();
     if (in.size() == 4 && w.size() == 4) g_flops += 2.0 * in[0] * w[0] * in[2] * in[3] * in[1] * 9;
+  } else if (name == "defom::channel_product" && inputs.size() >= 2) {  // (K, C) x (N, C, P)
+    const auto x = inputs[0].toTensor().sizes();
+    const auto w = inputs[1].toTensor().sizes();
+    if (x.size() == 3 && w.size() == 2) g_flops += 2.0 * x[0] * x[1] * x[2] * w[0];
   } else if (name == "defom::linear" && inputs.size() >= 2) {  // x (..., K) W^T, W (N, K)
     const auto x = inputs[0].toTensor();
     const auto w = inputs[1].toTensor().sizes();

@@ -401,7 +401,116 @@ WinogradEverywhereScope::WinogradEverywhereScope() : previous_(t_everywhere) {
 }
 WinogradEverywhereScope::~WinogradEverywhereScope() { t_everywhere = previous_; }
 
+bool taps_product_applies(const torch::Tensor& x, const torch::Tensor& w) {
+  return x.device().is_cpu() && x.scalar_type() == torch::kFloat32 &&
+         w.scalar_type() == torch::kFloat32 && x.dim() == 4 && w.dim() == 4 &&
+         w.size(0) <= kTapsProductMaxOutputs && w.size(1) == x.size(1) && w.size(2) == 3 &&
+         w.size(3) == 3 && x.numel() > 0;
+}
+
+namespace {
+
+// The channel products in fixed blocks, each a single-threaded sgemm (as the Winograd products)
+// and the blocks spread over LibTorch's threads: the same calls whatever the number of threads,
+// no reduction split between threads. Pixels (columns) for z and gx, channels for the weight
+// gradient (its sum over the pixels and images stays inside one thread's calls).
+constexpr int64_t kProductColumnBlock = 1024;
+constexpr int64_t kProductChannelBlock = 32;
+
+template <typename Fn>
+void for_blocks(int64_t n, int64_t block, const Fn& fn) {
+  at::parallel_for(0, (n + block - 1) / block, 1, [&](int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b) fn(b * block, std::min(n, (b + 1) * block));
+  });
+}
+
+// z (N, K, P) = wt (K, C) x (N, C, P): a product over the channels at every pixel (for the taps
+// product K = 9 Co), differentiable in x and wt. On oneDNN's sgemm (LibTorch's matmul ran the
+// taps' 9 x 256 x 8192 product on OpenBLAS at ~10 GFLOP/s, slower than the direct convolution it
+// replaces); else torch::matmul. (A 1x1 convolution this way, the mask head's 256 -> 144, was no
+// faster than oneDNN's own forward and slower backward.)
+struct ChannelProduct : torch::autograd::Function<ChannelProduct> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
+                               const torch::Tensor& wt) {
+    ctx->save_for_backward({x, wt});
+    RECORD_FUNCTION("defom::channel_product", std::vector<c10::IValue>({x, wt}));
+    if (!have_onednn_sgemm()) return torch::matmul(wt, x);
+    const int64_t N = x.size(0), C = x.size(1), P = x.size(2), K = wt.size(0);
+    auto z = torch::empty({N, K, P}, x.options());
+    for (int64_t n = 0; n < N; ++n) {
+      const float* xn = x.data_ptr<float>() + n * C * P;
+      float* zn = z.data_ptr<float>() + n * K * P;
+      for_blocks(P, kProductColumnBlock, [&](int64_t p0, int64_t p1) {
+        onednn_sgemm('N', 'N', K, p1 - p0, C, 1.f, wt.data_ptr<float>(), C, xn + p0, P, 0.f,
+                     zn + p0, P);
+      });
+    }
+    return z;
+  }
+
+  static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
+                                               torch::autograd::tensor_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const auto& x = saved[0];
+    const auto& wt = saved[1];
+    const auto gz = grads[0].contiguous();
+    RECORD_FUNCTION("defom::channel_product_backward", std::vector<c10::IValue>({x, gz}));
+    torch::Tensor gx, gwt;
+    if (!have_onednn_sgemm()) {
+      if (ctx->needs_input_grad(0)) gx = torch::matmul(wt.t(), gz);
+      if (ctx->needs_input_grad(1)) gwt = torch::matmul(gz, x.transpose(1, 2)).sum(0);
+      return {gx, gwt};
+    }
+    const int64_t N = x.size(0), C = x.size(1), P = x.size(2), K = wt.size(0);
+    const float* w = wt.data_ptr<float>();
+    if (ctx->needs_input_grad(0)) {  // gx[n] = wt^T gz[n]
+      gx = torch::empty_like(x);
+      for (int64_t n = 0; n < N; ++n) {
+        const float* gzn = gz.data_ptr<float>() + n * K * P;
+        float* gxn = gx.data_ptr<float>() + n * C * P;
+        for_blocks(P, kProductColumnBlock, [&](int64_t p0, int64_t p1) {
+          onednn_sgemm('T', 'N', C, p1 - p0, K, 1.f, w, C, gzn + p0, P, 0.f, gxn + p0, P);
+        });
+      }
+    }
+    if (ctx->needs_input_grad(1)) {  // gwt = sum over n of gz[n] x[n]^T, images in order
+      gwt = torch::empty_like(wt);
+      for_blocks(C, kProductChannelBlock, [&](int64_t c0, int64_t c1) {
+        for (int64_t n = 0; n < N; ++n) {
+          onednn_sgemm('N', 'T', K, c1 - c0, P, 1.f, gz.data_ptr<float>() + n * K * P, P,
+                       x.data_ptr<float>() + (n * C + c0) * P, P, n > 0 ? 1.f : 0.f,
+                       gwt.data_ptr<float>() + c0, C);
+        }
+      });
+    }
+    return {gx, gwt};
+  }
+};
+
+}  // namespace
+
+torch::Tensor conv3x3_taps_product(const torch::Tensor& x, const torch::Tensor& w,
+                                   const torch::Tensor& b) {
+  TORCH_CHECK(taps_product_applies(x, w), "conv3x3_taps_product: unsupported input ", x.sizes(),
+              " / weight ", w.sizes());
+  const int64_t N = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3), Co = w.size(0);
+  // z[n, (o, tap)] = sum_c w[o, c, tap] x[n, c]: one product over the channels for all 9 taps.
+  const auto wt = w.reshape({Co, C, 9}).transpose(1, 2).reshape({Co * 9, C}).contiguous();
+  const auto z =
+      ChannelProduct::apply(x.contiguous().view({N, C, H * W}), wt).view({N, Co, 9, H, W});
+  // y[h, w] = sum over the taps (ky, kx) of z_tap[h + ky - 1, w + kx - 1], zero outside (the
+  // convolution's zero padding): on z padded by one, the window starting at (ky, kx).
+  const auto zp = torch::constant_pad_nd(z, {1, 1, 1, 1});
+  torch::Tensor y = b.defined() ? b.view({1, Co, 1, 1}).expand({N, Co, H, W}) : torch::Tensor();
+  for (int64_t tap = 0; tap < 9; ++tap) {
+    const auto shifted = zp.select(2, tap).narrow(2, tap / 3, H).narrow(3, tap % 3, W);
+    y = y.defined() ? y + shifted : shifted;
+  }
+  return y.contiguous();
+}
+
 torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b) {
+  if (winograd_enabled() && taps_product_applies(x, w)) return conv3x3_taps_product(x, w, b);
   if (winograd_enabled() && x.scalar_type() == torch::kFloat32 && x.dim() == 4 &&
       (t_everywhere || winograd_is_faster(x, w))) {
     // Under a WinogradScope the model runs NCHW, and a channels-last input is the correlation

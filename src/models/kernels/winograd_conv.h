@@ -90,8 +90,19 @@ class WinogradEverywhereScope {
   bool previous_;
 };
 
-// A 3x3, stride 1, padding 1 convolution: Winograd when enabled, supported and faster (a
-// channels-last input is made NCHW for it), else torch::conv2d.
+// A 3x3 convolution (stride 1, padding 1) with at most kTapsProductMaxOutputs output channels
+// (the update blocks' disparity heads: 256 -> 1) as one matrix product over the channels for all
+// nine taps (oneDNN's sgemm where the build has it), then the taps' shifted sum: about a memory
+// pass over x, where oneDNN's direct kernel runs such a narrow output at ~15 GFLOP/s (forward +
+// backward of the training step's 18 heads: 0.22 s -> 0.05 s, AVX-512 host). Differentiable.
+constexpr int64_t kTapsProductMaxOutputs = 4;
+bool taps_product_applies(const torch::Tensor& x, const torch::Tensor& w);
+torch::Tensor conv3x3_taps_product(const torch::Tensor& x, const torch::Tensor& w,
+                                   const torch::Tensor& b);
+
+// A 3x3, stride 1, padding 1 convolution. Under model.winograd (winograd_enabled(): the model's
+// fast convolution path) a narrow output by the taps product above, else Winograd where supported
+// and faster (a channels-last input is made NCHW for it); otherwise torch::conv2d.
 torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b);
 
 // m(x), through conv3x3 when Winograd is enabled and m is a 3x3 convolution with stride 1,
