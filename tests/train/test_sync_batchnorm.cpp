@@ -237,7 +237,9 @@ TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
   // runs the synchronised computation over itself (SyncPathOverOneProcess), so that what is
   // compared is the split of the batch, not the rounding of ATen's kernels against ours
   // (ItsRoundingMovesTheFullModelAsOneUlpOfInputDoes).
-  auto train = [&](int64_t lo, int64_t hi, train::Distributed* d) {
+  const auto left = g["input.left"];
+  const auto nudged_left = torch::nextafter(left, torch::full_like(left, INFINITY));
+  auto train = [&](int64_t lo, int64_t hi, train::Distributed* d, bool nudge = false) {
     Result r;
     models::DEFOMStereo model(cfg);
     models::fill_deterministic(*model);
@@ -250,7 +252,7 @@ TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
     train::GradientHook hook;
     if (d) hook = [d](const std::vector<torch::Tensor>& ps) { d->average_gradients(ps); };
     for (int step = 0; step < kSteps; ++step) {
-      auto st = train::train_step(model, *opt, g["input.left"].slice(0, lo, hi),
+      auto st = train::train_step(model, *opt, (nudge ? nudged_left : left).slice(0, lo, hi),
                                   g["input.right"].slice(0, lo, hi), g["gt"].slice(0, lo, hi),
                                   valid.slice(0, lo, hi), iters, scale_iters, sched.lr(step),
                                   j.at("clip_grad_norm"), hook);
@@ -264,6 +266,7 @@ TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
     return r;
   };
   const Result single = train(0, 2, nullptr);
+  const Result nudged = train(0, 2, nullptr, /*nudge=*/true);
   std::vector<Result> ranks(2);
   const auto errors = run_two_ranks(
       [&](int rank, train::Distributed& d) { ranks[rank] = train(rank, rank + 1, &d); });
@@ -274,23 +277,28 @@ TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
   models::fill_deterministic(*init);
   std::map<std::string, torch::Tensor> before;
   for (const auto& p : init->named_parameters()) before[p.key()] = p.value();
-  for (int r = 0; r < 2; ++r) {
+  // How far `o` is from the single process: the gradient norm before clipping (relative), the
+  // worst clipped gradient (relative to its largest element), the worst running statistic, and
+  // the weights' difference relative to the update.
+  struct Deviation {
+    double grad_norm = 0, grad = 0, stat = 0, weights = 0;
+    std::string grad_key, stat_key;
+  };
+  auto deviation = [&](const Result& o) {
+    Deviation d;
     for (int step = 0; step < kSteps; ++step) {
-      // Measured: <= 5e-7 relative (the order of float sums).
-      EXPECT_NEAR(ranks[r].loss[step], single.loss[step], 3e-6 * single.loss[step])
-          << "rank " << r << " step " << step;
-      EXPECT_NEAR(ranks[r].grad_norm[step], single.grad_norm[step], 3e-6 * single.grad_norm[step])
-          << "rank " << r << " step " << step;
+      d.grad_norm = std::max(d.grad_norm, std::abs(o.grad_norm[step] - single.grad_norm[step]) /
+                                              single.grad_norm[step]);
     }
-    double worst_grad = 0, worst_stat = 0, diff2 = 0, update2 = 0;
-    std::string worst_grad_key, worst_stat_key;
     for (const auto& [k, gs] : single.grads) {
-      ASSERT_TRUE(ranks[r].grads.count(k)) << k;
-      const double e = defom::testing::rel_error(ranks[r].grads.at(k), gs);
-      if (e > worst_grad) worst_grad = e, worst_grad_key = k;
+      EXPECT_TRUE(o.grads.count(k)) << k;
+      if (!o.grads.count(k)) continue;
+      const double e = defom::testing::rel_error(o.grads.at(k), gs);
+      if (e > d.grad) d.grad = e, d.grad_key = k;
     }
+    double diff2 = 0, update2 = 0;
     for (const auto& [k, v] : single.state) {
-      const auto& w = ranks[r].state.at(k);
+      const auto& w = o.state.at(k);
       if (!v.is_floating_point()) {
         EXPECT_TRUE(torch::equal(w, v)) << k;  // num_batches_tracked
         continue;
@@ -301,22 +309,45 @@ TEST(SyncBatchNorm, TwoRanksTrainTheGoldenStepAsOneProcessWithBothSamples) {
         update2 += u.pow(2).sum().item<double>();
       } else if (k.find("running_") != std::string::npos) {
         const double e = defom::testing::rel_error(w, v);
-        if (e > worst_stat) worst_stat = e, worst_stat_key = k;
+        if (e > d.stat) d.stat = e, d.stat_key = k;
       }
     }
-    const double upd = std::sqrt(diff2 / update2);
-    std::cerr << "rank " << r << ": clipped gradients " << worst_grad << " (" << worst_grad_key
-              << "), running statistics " << worst_stat << " (" << worst_stat_key
-              << "), weights |difference| / |update| " << upd << "\n";
-    // Measured: clipped gradients <= 2.2e-3 of their largest element on an AVX-512 host
-    // (cnet.layer1.0.conv1.weight: convolutions behind a chain of BatchNorms amplify the batch-1
-    // vs batch-2 summation order of every other layer) and 1.44e-2 on an AVX2 host, whose oneDNN
-    // kernels round differently (depth_feat.scratch.refinenet2.resConfUnit1.conv1.weight), so
-    // the bound is 5e-2 on both; running statistics 1.6e-7, weights 7.7e-3 of the update.
-    // Skipping the backward all-reduce or the forward statistics' one moves them by O(1).
     EXPECT_GT(update2, 0.0);
-    EXPECT_LT(worst_grad, 5e-2) << worst_grad_key;
-    EXPECT_LT(worst_stat, 1e-6) << worst_stat_key;
-    EXPECT_LT(upd, 1.5e-2);
+    d.weights = std::sqrt(diff2 / update2);
+    return d;
+  };
+  auto print = [](const std::string& what, const Deviation& d) {
+    std::printf(
+        "%s: gradient norm %.3g, clipped gradients %.3g (%s), running statistics %.3g "
+        "(%s), weights |difference| / |update| %.3g\n",
+        what.c_str(), d.grad_norm, d.grad, d.grad_key.c_str(), d.stat, d.stat_key.c_str(),
+        d.weights);
+  };
+  // The floor: the single process again with its left image one ulp up. The BatchNorm-training
+  // step amplifies rounding (ItsRoundingMovesTheFullModelAsOneUlpOfInputDoes), and by how much
+  // depends on the CPU's kernels: measured on an AVX-512 host, ranks against the single process
+  // and the nudged run against it agree to the same order (gradient norm 1e-6 to 7e-6, clipped
+  // gradients ~5e-2, weights ~1e-2 of the update), and with oneDNN and ATen held to AVX2 kernels
+  // both grow together (1.5e-5, 8e-2, 2e-2), past any fixed bound sized on one kind. So the
+  // batch split is bounded by four times this run's own floor (as SyncPathOverOneProcess's test
+  // bounds its path), on both kinds alike, never below the fixed bounds measured before on an
+  // AVX-512 host (3e-6, 5e-2, 1.5e-2). Skipping the gradients' all-reduce moves the gradient
+  // norm by 1e-3 to 1e-2 and the clipped gradients by O(1); the losses and the running
+  // statistics are sums that do not amplify and keep fixed bounds.
+  const Deviation floor = deviation(nudged);
+  print("one ulp of input", floor);
+  for (int r = 0; r < 2; ++r) {
+    for (int step = 0; step < kSteps; ++step) {
+      // Measured: <= 5e-7 relative (the order of float sums).
+      EXPECT_NEAR(ranks[r].loss[step], single.loss[step], 3e-6 * single.loss[step])
+          << "rank " << r << " step " << step;
+    }
+    const Deviation d = deviation(ranks[r]);
+    print("rank " + std::to_string(r), d);
+    EXPECT_LT(d.grad_norm, std::max(4 * floor.grad_norm, 3e-6)) << "rank " << r;
+    EXPECT_LT(d.grad, std::max(4 * floor.grad, 5e-2)) << d.grad_key;
+    EXPECT_LT(d.weights, std::max(4 * floor.weights, 1.5e-2));
+    // Measured 1.6e-7 (4.6e-7 with the taps product, 5.4e-7 AVX2-held).
+    EXPECT_LT(d.stat, 1e-6) << d.stat_key;
   }
 }
