@@ -66,14 +66,18 @@ namespace {
 //    AVX2 and <= 2e-7 on AVX-512 hosts, every variant: sums over the whole batch, insensitive
 //    to which side of a ReLU kink a few activations fall. Catches an error of the forward or
 //    the loss.
-// 2. Each checked parameter's clipped gradient: relative to its largest element, <= 1e-2 in a
+// 2. Each checked parameter's clipped gradient: relative to its largest element, <= 3e-2 in a
 //    first step and 5e-2 after one. Rounding is amplified here: gradients of convolutions
 //    behind a normalisation are ill-conditioned, one activation a rounding error away from a
 //    ReLU kink moves them, and which one flips depends on the kernels. Measured first step on
 //    AVX-512 hosts: direct 4e-6, channels-last 3.2e-4, Winograd 1.8e-3 (fnet.conv1.weight;
-//    4.5e-3 on another AVX-512 host); on AVX2: direct 4.6e-3 (cnet.layer1.0.norm1.bias). After
-//    one AdamW update the parameters themselves differ and it grows (AVX-512 6.2e-4 to 5.1e-3,
-//    AVX2 3.3e-2). Catches a missing or wrong term of a parameter's gradient (an error of O(1)).
+//    4.5e-3 on another AVX-512 host); on AVX2: direct 4.6e-3 (cnet.layer1.0.norm1.bias).
+//    Winograd on AVX2 adds its rounding (about three times the direct convolution's) to those
+//    kernels': with oneDNN and ATen held to AVX2 on an AVX-512 host (ONEDNN_MAX_CPU_ISA=AVX2
+//    ATEN_CPU_CAPABILITY=avx2, 2026-12-24) 1.48e-2 on that same tensor, so a first step's bound
+//    is 3e-2. After one AdamW update the parameters themselves differ and it grows (AVX-512
+//    6.2e-4 to 5.1e-3, AVX2 3.3e-2, AVX2-held Winograd 1.7e-2). Catches a missing or wrong term
+//    of a parameter's gradient (an error of O(1)).
 // 3. The optimizer: our update equals AdamW's (PyTorch 1.13's formula, replicated in double
 //    below) applied to our own clipped gradient at the schedule's rate, within the parameter's
 //    float32 storage: the update is ~lr (8e-6 in the first step) while the weight it is added
@@ -115,7 +119,7 @@ namespace {
 constexpr double kFirstPredictionTol = 1e-3;
 constexpr double kLaterPredictionTol = 1e-3;
 constexpr double kLossTol = 1e-4;
-double grad_tol(int step) { return step == 0 ? 1e-2 : 5e-2; }
+double grad_tol(int step) { return step == 0 ? 3e-2 : 5e-2; }
 constexpr double kUpdateVsReferenceTol = 1e-1;
 constexpr double kOptimizerTol = 1e-5;  // beyond the float32 storage floor
 // Check 6: measured <= 7.1e-7 of the change on an AVX-512 host (2 steps). On AVX2 hosts the
