@@ -212,45 +212,52 @@ TEST(WinogradConv, OnlyWhereEnabledSupportedAndFaster) {
 
 // A narrow output (the disparity heads' 256 -> 1) as one product over the channels for the nine
 // taps and their shifted sum: against conv2d in float64, forward and the three gradients, at the
-// borders (rows and columns of one) too; conv3x3 takes it only under the scope.
+// borders (rows and columns of one) too, with the products on oneDNN and on ATen; conv3x3 takes
+// it only under the scope.
 TEST(WinogradConv, NarrowOutputsByTheTapsProduct) {
   torch::manual_seed(3);
-  for (const Shape s : {Shape{2, 256, 1, 16, 32}, Shape{1, 40, 3, 5, 7}, Shape{2, 8, 1, 1, 9},
-                        Shape{1, 16, 4, 9, 1}}) {
-    for (const bool bias : {true, false}) {
-      SCOPED_TRACE(::testing::Message() << "Co " << s.Co << " " << s.H << "x" << s.W
-                                        << (bias ? " with" : " without") << " bias");
-      const auto x = torch::randn({s.N, s.C, s.H, s.W}).requires_grad_();
-      const auto w = (torch::randn({s.Co, s.C, 3, 3}) / std::sqrt(9.0 * s.C)).requires_grad_();
-      const auto b = bias ? torch::randn({s.Co}).requires_grad_() : torch::Tensor();
-      ASSERT_TRUE(taps_product_applies(x, w));
-      const auto y = conv3x3_taps_product(x, w, b);
-      const auto gy = torch::randn_like(y);
-      std::vector<torch::Tensor> in{x, w};
-      if (bias) in.push_back(b);
-      const auto g = torch::autograd::grad({y}, in, {gy});
-      std::vector<torch::Tensor> ind;
-      for (const auto& t : in) ind.push_back(t.detach().to(torch::kFloat64).requires_grad_());
-      const auto yd = torch::conv2d(ind[0], ind[1], bias ? ind[2] : torch::Tensor(), 1, 1);
-      const auto gd = torch::autograd::grad({yd}, ind, {gy.to(torch::kFloat64)});
-      // float32's direct convolution, for scale.
-      const auto yf = torch::conv2d(in[0], in[1], bias ? in[2] : torch::Tensor(), 1, 1);
-      const auto gf = torch::autograd::grad({yf}, in, {gy});
-      ASSERT_EQ(y.sizes(), yd.sizes());
-      std::printf(
-          "taps product, Co %ld: y %.2g, dx %.2g, dw %.2g, db %.2g (direct: %.2g %.2g "
-          "%.2g %.2g)\n",
-          static_cast<long>(s.Co), rel(y, yd), rel(g[0], gd[0]), rel(g[1], gd[1]),
-          bias ? rel(g[2], gd[2]) : 0.0, rel(yf, yd), rel(gf[0], gd[0]), rel(gf[1], gd[1]),
-          bias ? rel(gf[2], gd[2]) : 0.0);
-      // Measured (AVX-512 host): y, dx, dw 2.5e-8 to 3.1e-7, as float32's direct convolution
-      // (2.5e-8 to 5.5e-7); db, the sum of gy, 2.2e-6 at 1024 values as the direct one's 2.1e-6.
-      // The other CPU kind sums in another order, to the same size of error.
-      EXPECT_LT(rel(y, yd), 6e-7);
-      EXPECT_LT(rel(g[0], gd[0]), 6e-7);
-      EXPECT_LT(rel(g[1], gd[1]), 6e-7);
-      if (bias) {
-        EXPECT_LT(rel(g[2], gd[2]), 4.5e-6);
+  for (const auto products : {WinogradProducts::kOneDnn, WinogradProducts::kAten}) {
+    WinogradProductsScope scope(products);
+    if (winograd_products() != products) continue;  // a build without oneDNN's sgemm
+    for (const Shape s : {Shape{2, 256, 1, 16, 32}, Shape{1, 40, 3, 5, 7}, Shape{2, 8, 1, 1, 9},
+                          Shape{1, 16, 4, 9, 1}}) {
+      for (const bool bias : {true, false}) {
+        SCOPED_TRACE(::testing::Message()
+                     << (products == WinogradProducts::kOneDnn ? "oneDNN" : "ATen") << ", Co "
+                     << s.Co << " " << s.H << "x" << s.W << (bias ? " with" : " without")
+                     << " bias");
+        const auto x = torch::randn({s.N, s.C, s.H, s.W}).requires_grad_();
+        const auto w = (torch::randn({s.Co, s.C, 3, 3}) / std::sqrt(9.0 * s.C)).requires_grad_();
+        const auto b = bias ? torch::randn({s.Co}).requires_grad_() : torch::Tensor();
+        ASSERT_TRUE(taps_product_applies(x, w));
+        const auto y = conv3x3_taps_product(x, w, b);
+        const auto gy = torch::randn_like(y);
+        std::vector<torch::Tensor> in{x, w};
+        if (bias) in.push_back(b);
+        const auto g = torch::autograd::grad({y}, in, {gy});
+        std::vector<torch::Tensor> ind;
+        for (const auto& t : in) ind.push_back(t.detach().to(torch::kFloat64).requires_grad_());
+        const auto yd = torch::conv2d(ind[0], ind[1], bias ? ind[2] : torch::Tensor(), 1, 1);
+        const auto gd = torch::autograd::grad({yd}, ind, {gy.to(torch::kFloat64)});
+        // float32's direct convolution, for scale.
+        const auto yf = torch::conv2d(in[0], in[1], bias ? in[2] : torch::Tensor(), 1, 1);
+        const auto gf = torch::autograd::grad({yf}, in, {gy});
+        ASSERT_EQ(y.sizes(), yd.sizes());
+        std::printf(
+            "taps product, Co %ld: y %.2g, dx %.2g, dw %.2g, db %.2g (direct: %.2g %.2g "
+            "%.2g %.2g)\n",
+            static_cast<long>(s.Co), rel(y, yd), rel(g[0], gd[0]), rel(g[1], gd[1]),
+            bias ? rel(g[2], gd[2]) : 0.0, rel(yf, yd), rel(gf[0], gd[0]), rel(gf[1], gd[1]),
+            bias ? rel(gf[2], gd[2]) : 0.0);
+        // Measured (AVX-512 host): y, dx, dw 2.5e-8 to 3.1e-7, as float32's direct convolution
+        // (2.5e-8 to 5.5e-7); db, the sum of gy, 2.2e-6 at 1024 values as the direct one's 2.1e-6.
+        // The other CPU kind sums in another order, to the same size of error.
+        EXPECT_LT(rel(y, yd), 6e-7);
+        EXPECT_LT(rel(g[0], gd[0]), 6e-7);
+        EXPECT_LT(rel(g[1], gd[1]), 6e-7);
+        if (bias) {
+          EXPECT_LT(rel(g[2], gd[2]), 4.5e-6);
+        }
       }
     }
   }

@@ -425,16 +425,17 @@ void for_blocks(int64_t n, int64_t block, const Fn& fn) {
 }
 
 // z (N, K, P) = wt (K, C) x (N, C, P): a product over the channels at every pixel (for the taps
-// product K = 9 Co), differentiable in x and wt. On oneDNN's sgemm (LibTorch's matmul ran the
-// taps' 9 x 256 x 8192 product on OpenBLAS at ~10 GFLOP/s, slower than the direct convolution it
-// replaces); else torch::matmul. (A 1x1 convolution this way, the mask head's 256 -> 144, was no
-// faster than oneDNN's own forward and slower backward.)
+// product K = 9 Co), differentiable in x and wt. Where the Winograd products run
+// (products_on_onednn: a WinogradProductsScope forces either): oneDNN's sgemm (LibTorch's matmul
+// ran the taps' 9 x 256 x 8192 product on OpenBLAS at ~10 GFLOP/s, slower than the direct
+// convolution it replaces), else torch::matmul. (A 1x1 convolution this way, the mask head's 256 ->
+// 144, was no faster than oneDNN's own forward and slower backward.)
 struct ChannelProduct : torch::autograd::Function<ChannelProduct> {
   static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
                                const torch::Tensor& wt) {
     ctx->save_for_backward({x, wt});
     RECORD_FUNCTION("defom::channel_product", std::vector<c10::IValue>({x, wt}));
-    if (!have_onednn_sgemm()) return torch::matmul(wt, x);
+    if (!products_on_onednn()) return torch::matmul(wt, x);
     const int64_t N = x.size(0), C = x.size(1), P = x.size(2), K = wt.size(0);
     auto z = torch::empty({N, K, P}, x.options());
     for (int64_t n = 0; n < N; ++n) {
@@ -456,7 +457,7 @@ struct ChannelProduct : torch::autograd::Function<ChannelProduct> {
     const auto gz = grads[0].contiguous();
     RECORD_FUNCTION("defom::channel_product_backward", std::vector<c10::IValue>({x, gz}));
     torch::Tensor gx, gwt;
-    if (!have_onednn_sgemm()) {
+    if (!products_on_onednn()) {
       if (ctx->needs_input_grad(0)) gx = torch::matmul(wt.t(), gz);
       if (ctx->needs_input_grad(1)) gwt = torch::matmul(gz, x.transpose(1, 2)).sum(0);
       return {gx, gwt};

@@ -92,9 +92,10 @@ class WinogradEverywhereScope {
 
 // A 3x3 convolution (stride 1, padding 1) with at most kTapsProductMaxOutputs output channels
 // (the update blocks' disparity heads: 256 -> 1) as one matrix product over the channels for all
-// nine taps (oneDNN's sgemm where the build has it), then the taps' shifted sum: about a memory
-// pass over x, where oneDNN's direct kernel runs such a narrow output at ~15 GFLOP/s (forward +
-// backward of the training step's 18 heads: 0.22 s -> 0.05 s, AVX-512 host). Differentiable.
+// nine taps (where the Winograd products run: winograd_products()), then the taps' shifted sum:
+// about a memory pass over x, where oneDNN's direct kernel runs such a narrow output at ~15
+// GFLOP/s (forward + backward of the training step's 18 heads: 0.22 s -> 0.05 s, AVX-512 host).
+// Differentiable.
 constexpr int64_t kTapsProductMaxOutputs = 4;
 bool taps_product_applies(const torch::Tensor& x, const torch::Tensor& w);
 torch::Tensor conv3x3_taps_product(const torch::Tensor& x, const torch::Tensor& w,
