@@ -2,8 +2,24 @@
 
 namespace defom::models {
 
+namespace {
+// f(x), a bf16 x through fp32 (models/ops.h).
+template <typename F>
+torch::Tensor with_fp32_accumulation(const torch::Tensor& x, const F& f) {
+  if (x.scalar_type() != torch::kBFloat16) return f(x);
+  return f(x.to(torch::kFloat32)).to(torch::kBFloat16);
+}
+}  // namespace
+
 torch::Tensor resize_bilinear_ac(const torch::Tensor& x, int64_t h, int64_t w) {
-  return at::upsample_bilinear2d(x, {h, w}, /*align_corners=*/true);
+  return with_fp32_accumulation(x, [&](const torch::Tensor& t) {
+    return at::upsample_bilinear2d(t, {h, w}, /*align_corners=*/true);
+  });
+}
+
+torch::Tensor pool2x(const torch::Tensor& x) {
+  return with_fp32_accumulation(
+      x, [](const torch::Tensor& t) { return torch::avg_pool2d(t, 3, 2, 1); });
 }
 
 }  // namespace defom::models

@@ -143,8 +143,6 @@ MultiUpdateBlockImpl::MultiUpdateBlockImpl(int64_t cor_planes, const std::vector
                              nn::Conv2d(nn::Conv2dOptions(256, factor * factor * 9, 1))));
 }
 
-static torch::Tensor pool2x(const torch::Tensor& x) { return torch::avg_pool2d(x, 3, 2, 1); }
-
 static torch::Tensor interp(const torch::Tensor& x, const torch::Tensor& dest) {
   return resize_bilinear_ac(x, dest.size(2), dest.size(3));
 }
