@@ -50,9 +50,10 @@ struct ModelConfig {
   Precision precision = Precision::fp32;
   // The encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) where faster
   // (models/kernels/winograd_conv): fewer products, rounding ~3x the direct convolution's
-  // (golden parity holds). auto: in every fp32 NCHW model (models::winograd_applies); true
-  // insists (a bf16 or channels-last setting is a config error); false: the reference's
-  // direct convolutions.
+  // (golden parity holds). auto: in every fp32 NCHW model (models::winograd_applies), and in a
+  // bf16 model the wide convolutions where fp32 Winograd beats the bf16 direct one
+  // (models::bf16_winograd_applies); true insists (a bf16 or channels-last setting is a config
+  // error); false: the reference's direct convolutions.
   WinogradMode winograd = WinogradMode::automatic;
 
   // True when any DAv2 part is needed (CFE, CCE or DI).

@@ -77,7 +77,8 @@ const std::vector<Field>& fields() {
       DEFOM_FIELD(model, winograd,
                   "The encoders' and update blocks' 3x3 convolutions by Winograd F(4x4, 3x3) "
                   "where faster: false (the reference's direct convolutions), true (needs "
-                  "model.precision fp32 and an NCHW model) or auto (wherever those hold)"),
+                  "model.precision fp32 and an NCHW model) or auto (wherever those hold; in a "
+                  "bf16 model the wide ones where fp32 Winograd beats bf16)"),
       DEFOM_FIELD(train, name,
                   "Run name: its files go to `<checkpoint_dir>/<name>/` and `<log_dir>/<name>/`: "
                   "not empty"),

@@ -14,8 +14,13 @@ bool winograd_applies(const ModelConfig& m, bool channels_last) {
   return m.winograd != WinogradMode::off && m.precision == Precision::fp32 && !channels_last;
 }
 
+bool bf16_winograd_applies(const ModelConfig& m) {
+  return m.winograd == WinogradMode::automatic && m.precision == Precision::bf16;
+}
+
 std::string winograd_note(const ModelConfig& m, bool channels_last) {
-  return winograd_applies(m, channels_last) ? " (Winograd 3x3 convolutions)" : "";
+  if (winograd_applies(m, channels_last)) return " (Winograd 3x3 convolutions)";
+  return bf16_winograd_applies(m) ? " (wide 3x3 convolutions by fp32 Winograd)" : "";
 }
 
 bool use_channels_last(MemoryFormat setting, const ModelConfig& m) {

@@ -49,8 +49,14 @@ TEST(Runtime, ResolvesWinograd) {
     EXPECT_EQ(models::winograd_applies(m, /*channels_last=*/false), mode != WinogradMode::off)
         << to_string(mode);
     EXPECT_FALSE(models::winograd_applies(m, /*channels_last=*/true)) << to_string(mode);
+    EXPECT_FALSE(models::bf16_winograd_applies(m)) << to_string(mode);
     m.precision = Precision::bf16;
     EXPECT_FALSE(models::winograd_applies(m, /*channels_last=*/false)) << to_string(mode);
+    // a bf16 model: its wide convolutions by fp32 Winograd under auto only, in either layout
+    EXPECT_EQ(models::bf16_winograd_applies(m), mode == WinogradMode::automatic) << to_string(mode);
+    EXPECT_EQ(models::winograd_note(m, /*channels_last=*/true),
+              mode == WinogradMode::automatic ? " (wide 3x3 convolutions by fp32 Winograd)" : "")
+        << to_string(mode);
   }
   EXPECT_EQ(ModelConfig{}.winograd, WinogradMode::automatic);
 }

@@ -1,5 +1,6 @@
 // The F(4x4, 3x3) Winograd convolution (models/kernels/winograd_conv.cpp) against conv2d in
 // float64: forward and the three gradients, on sizes that are and are not multiples of the tile.
+#include <ATen/autocast_mode.h>
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -385,6 +386,72 @@ TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
   clear_winograd_filter_cache();
   conv3x3_winograd(x, w, {});
   EXPECT_EQ(winograd_filter_transforms() - t1, 1);
+}
+
+// A bf16 model (CPU autocast to bf16, model.winograd auto) sends its wide 3x3 convolutions and the
+// disparity heads' narrow one to the fp32 kernels, with the fp32 master weights, and rounds only
+// their output to bf16; the rest run as autocast runs them.
+TEST(WinogradConv, Bf16ModelTakesFp32KernelsWhereFaster) {
+  struct Bf16Autocast {
+    Bf16Autocast() {
+      at::autocast::set_cpu_enabled(true);
+      at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
+    }
+    ~Bf16Autocast() {
+      at::autocast::set_cpu_enabled(false);
+      at::autocast::clear_cache();
+    }
+  };
+  const auto beats = [](std::vector<int64_t> x, int64_t co) {
+    return winograd_beats_bf16(torch::empty(x, torch::kBFloat16), torch::empty({co, x[1], 3, 3}));
+  };
+  if (host_has(Isa::kAvx512CoreBf16)) {  // the measured rule (winograd_conv.h)
+    EXPECT_TRUE(beats({2, 384, 64, 128}, 256));
+    EXPECT_TRUE(beats({2, 128, 64, 128}, 127));
+    EXPECT_TRUE(beats({2, 384, 32, 64}, 256));
+    EXPECT_FALSE(beats({2, 256, 16, 32}, 256));  // 64 tiles
+    EXPECT_FALSE(beats({4, 96, 128, 256}, 96));
+    EXPECT_FALSE(beats({2, 64, 64, 128}, 64));
+  } else {  // bf16 emulated: fp32's rule
+    const auto x = torch::empty({2, 64, 64, 128});
+    const auto w = torch::empty({64, 64, 3, 3});
+    EXPECT_EQ(winograd_beats_bf16(x.to(torch::kBFloat16), w), winograd_is_faster(x, w));
+  }
+
+  torch::manual_seed(5);
+  const WinogradScope on(true);
+  // Errors from float64 on the same bf16 input and fp32 weights, gy rounded to bf16 for both.
+  // Measured here: the output 1.65e-3 (one rounding to bf16, a floor the same on every CPU) and
+  // the weight gradient 1.2e-7-3.1e-6 (fp32's) through the fp32 kernels, against 2.3e-3 and
+  // 1.7e-3 for the bf16 convolution (its weights and gradients rounded too: broken once, both
+  // fail); bounds between.
+  for (const int64_t co : {int64_t{128}, int64_t{1}}) {  // Winograd, the taps product
+    const auto x = torch::randn({1, 128, 64, 64}).to(torch::kBFloat16);
+    const auto w = (torch::randn({co, 128, 3, 3}) / std::sqrt(9.0 * 128)).requires_grad_();
+    const auto b = torch::randn({co}).requires_grad_();
+    const auto gy = torch::randn({1, co, 64, 64}).to(torch::kBFloat16);
+    torch::Tensor y, gw;
+    {
+      Bf16Autocast autocast;
+      y = conv3x3(x, w, b);
+    }
+    EXPECT_EQ(y.scalar_type(), torch::kBFloat16) << co;
+    gw = torch::autograd::grad({y}, {w}, {gy})[0];
+    const auto wd = w.detach().to(torch::kFloat64).requires_grad_();
+    const auto yd = torch::conv2d(x.to(torch::kFloat64), wd, b.detach().to(torch::kFloat64), 1, 1);
+    const auto gd = torch::autograd::grad({yd}, {wd}, {gy.to(torch::kFloat64)})[0];
+    std::printf("bf16 model, 128 -> %ld: output %.3g, weight gradient %.3g from float64\n",
+                static_cast<long>(co), rel(y, yd), rel(gw, gd));
+    EXPECT_LT(rel(y, yd), 2e-3) << co;
+    EXPECT_LT(rel(gw, gd), 1e-4) << co;
+  }
+  // Narrow channels stay bf16: autocast's own convolution, to the bit.
+  const auto x = torch::randn({2, 64, 32, 64}).to(torch::kBFloat16);
+  const auto w = torch::randn({64, 64, 3, 3}) / 24;
+  Bf16Autocast autocast;
+  const auto y = conv3x3(x, w, {});
+  EXPECT_EQ(y.scalar_type(), torch::kBFloat16);
+  EXPECT_TRUE(torch::equal(y, torch::conv2d(x, w, {}, 1, 1)));
 }
 
 }  // namespace

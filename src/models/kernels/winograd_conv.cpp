@@ -1,7 +1,9 @@
 #include "models/kernels/winograd_conv.h"
 
 #include <ATen/Parallel.h>
+#include <ATen/autocast_mode.h>
 #include <ATen/record_function.h>
+#include <c10/core/impl/LocalDispatchKeySet.h>
 
 #include <algorithm>
 #include <atomic>
@@ -318,9 +320,15 @@ torch::Tensor winograd_filter_grad(const torch::Tensor& x, const torch::Tensor& 
   return dU;
 }
 
+// fp32 throughout, also when a bf16 model calls it under CPU autocast (its filter transform and
+// ATen fallbacks are matrix products autocast would run in bf16).
+using NoAutocast = c10::impl::ExcludeDispatchKeyGuard;
+constexpr auto kAutocast = c10::DispatchKey::AutocastCPU;
+
 struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
   static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
                                const torch::Tensor& w, const torch::Tensor& b) {
+    NoAutocast fp32(kAutocast);
     // A profiler range with the shapes (defom_bench --ops lists it like an ATen operator).
     RECORD_FUNCTION("defom::winograd_conv3x3", std::vector<c10::IValue>({x, w}));
     // x, not its transform, is kept: the transform is 2.25x its size and cheap to redo.
@@ -330,6 +338,7 @@ struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
 
   static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
                                                torch::autograd::tensor_list grads) {
+    NoAutocast fp32(kAutocast);
     const auto saved = ctx->get_saved_variables();
     const auto& x = saved[0];
     const auto& w = saved[1];
@@ -433,6 +442,7 @@ void for_blocks(int64_t n, int64_t block, const Fn& fn) {
 struct ChannelProduct : torch::autograd::Function<ChannelProduct> {
   static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
                                const torch::Tensor& wt) {
+    NoAutocast fp32(kAutocast);
     ctx->save_for_backward({x, wt});
     RECORD_FUNCTION("defom::channel_product", std::vector<c10::IValue>({x, wt}));
     if (!products_on_onednn()) return torch::matmul(wt, x);
@@ -451,6 +461,7 @@ struct ChannelProduct : torch::autograd::Function<ChannelProduct> {
 
   static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
                                                torch::autograd::tensor_list grads) {
+    NoAutocast fp32(kAutocast);
     const auto saved = ctx->get_saved_variables();
     const auto& x = saved[0];
     const auto& wt = saved[1];
@@ -510,7 +521,46 @@ torch::Tensor conv3x3_taps_product(const torch::Tensor& x, const torch::Tensor& 
   return y.contiguous();
 }
 
+bool winograd_beats_bf16(const torch::Tensor& x, const torch::Tensor& w) {
+  if (x.dim() != 4 || w.dim() != 4 || w.size(2) != 3 || w.size(3) != 3 || w.size(1) != x.size(1))
+    return false;
+  // Without AVX512_BF16 oneDNN emulates bf16 (or LibTorch runs its reference kernels): fp32's own
+  // rule.
+  if (!host_has(Isa::kAvx512CoreBf16)) return winograd_is_faster(x, w);
+  const auto g = geometry_of(x);
+  return std::min(x.size(1), w.size(0)) >= kBf16WinogradMinChannels &&
+         g.rows() * g.tw >= kBf16WinogradMinTiles;
+}
+
+namespace {
+
+// conv3x3 in a bf16 model (CPU autocast to bf16): fp32 kernels where they are faster, computed
+// from x in fp32 (NCHW) with the fp32 master weights, their output rounded to bf16 as autocast's
+// convolution returns it (rounding once: closer to fp32 than the bf16 convolution, whose inputs
+// and weights are rounded too).
+torch::Tensor conv3x3_in_bf16_model(const torch::Tensor& x, const torch::Tensor& w,
+                                    const torch::Tensor& b) {
+  const bool narrow = x.device().is_cpu() && w.size(0) <= kTapsProductMaxOutputs &&
+                      w.scalar_type() == torch::kFloat32 && x.dim() == 4 && x.numel() > 0;
+  const bool wide = w.scalar_type() == torch::kFloat32 && winograd_beats_bf16(x, w);
+  if (narrow || wide) {
+    NoAutocast fp32(kAutocast);
+    const auto xf = x.to(torch::kFloat32, /*non_blocking=*/false, /*copy=*/false,
+                         torch::MemoryFormat::Contiguous);
+    const auto bf = b.defined() ? b.to(torch::kFloat32) : b;
+    if (narrow && taps_product_applies(xf, w))
+      return conv3x3_taps_product(xf, w, bf).to(torch::kBFloat16);
+    if (winograd_supports(xf, w)) return conv3x3_winograd(xf, w, bf).to(torch::kBFloat16);
+  }
+  return torch::conv2d(x, w, b, 1, 1);  // under autocast: bf16
+}
+
+}  // namespace
+
 torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b) {
+  if (winograd_enabled() && at::autocast::is_cpu_enabled() &&
+      at::autocast::get_autocast_cpu_dtype() == at::kBFloat16)
+    return conv3x3_in_bf16_model(x, w, b);
   if (winograd_enabled() && taps_product_applies(x, w)) return conv3x3_taps_product(x, w, b);
   if (winograd_enabled() && x.scalar_type() == torch::kFloat32 && x.dim() == 4 &&
       (t_everywhere || winograd_is_faster(x, w))) {

@@ -101,9 +101,23 @@ bool taps_product_applies(const torch::Tensor& x, const torch::Tensor& w);
 torch::Tensor conv3x3_taps_product(const torch::Tensor& x, const torch::Tensor& w,
                                    const torch::Tensor& b);
 
+// Whether fp32 Winograd (from a bf16 x: cast, transposed to NCHW, and its output cast back)
+// beats oneDNN's bf16 direct convolution for x and w: on CPUs with AVX512_BF16 at least
+// kBf16WinogradMinChannels input and output channels and kBf16WinogradMinTiles 4x4 output tiles;
+// elsewhere (bf16 emulated) where fp32 Winograd beats fp32's direct convolution. Timed forward +
+// backward on the AVX-512 host, bf16 channels-last against fp32 Winograd with the casts: the
+// update block's 384 -> 256, 384 -> 128, 128 -> 256 and 128 -> 127 at 64x128 and 384 -> 256 at
+// 32x64 (batch 2) 1.2-1.35x faster, 128 -> 128 at 64x128 (batch 4) 1.13x; 64 and 96 channels
+// (the encoders) and 64 tiles (256 -> 256 at 16x32) slower.
+constexpr int64_t kBf16WinogradMinChannels = 112;
+constexpr int64_t kBf16WinogradMinTiles = 256;
+bool winograd_beats_bf16(const torch::Tensor& x, const torch::Tensor& w);
+
 // A 3x3, stride 1, padding 1 convolution. Under model.winograd (winograd_enabled(): the model's
 // fast convolution path) a narrow output by the taps product above, else Winograd where supported
-// and faster (a channels-last input is made NCHW for it); otherwise torch::conv2d.
+// and faster (a channels-last input is made NCHW for it); otherwise torch::conv2d. In a bf16
+// model (CPU autocast to bf16 on) the same two where winograd_beats_bf16 (the taps product
+// always), in fp32 with a bf16 output; the rest bf16 as autocast runs them.
 torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b);
 
 // m(x), through conv3x3 when Winograd is enabled and m is a 3x3 convolution with stride 1,
