@@ -189,7 +189,8 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   if (bf16) autocast.emplace(true);
   // model.winograd: the encoders' and update blocks' 3x3 convolutions by F(4x4, 3x3), in
   // an fp32 NCHW model (it takes NCHW input; a channels-last model would reorder every one); in
-  // a bf16 model (auto) the wide ones where fp32 Winograd beats the bf16 direct kernel (conv3x3).
+  // a bf16 model (auto) in training the wide ones where fp32 Winograd beats the bf16 direct
+  // kernel (conv3x3).
   const WinogradScope winograd(winograd_applies(cfg, channels_last) || bf16_winograd_applies(cfg));
   // The weights may have changed since the last forward in ways no version counter saw.
   if (winograd_enabled()) clear_winograd_filter_cache();

@@ -20,7 +20,7 @@ bool bf16_winograd_applies(const ModelConfig& m) {
 
 std::string winograd_note(const ModelConfig& m, bool channels_last) {
   if (winograd_applies(m, channels_last)) return " (Winograd 3x3 convolutions)";
-  return bf16_winograd_applies(m) ? " (wide 3x3 convolutions by fp32 Winograd)" : "";
+  return bf16_winograd_applies(m) ? " (training's wide 3x3 convolutions by fp32 Winograd)" : "";
 }
 
 bool use_channels_last(MemoryFormat setting, const ModelConfig& m) {

@@ -33,12 +33,13 @@ inline bool channels_last_is_faster() { return preferred_layout() == Layout::kCh
 // Whether model.winograd (false | true | auto) runs in a model of config `m`, in channels-last
 // (`channels_last`) or NCHW: Winograd F(4x4, 3x3) is an fp32 algorithm on NCHW tensors.
 bool winograd_applies(const ModelConfig& m, bool channels_last);
-// Whether a bf16 model (model.precision bf16) runs its wide 3x3 convolutions by fp32 Winograd
-// where that beats oneDNN's bf16 direct kernel (winograd_beats_bf16, in either layout): under
-// model.winograd auto; false keeps every convolution bf16, true is refused for bf16.
+// Whether a bf16 model (model.precision bf16) trains its wide 3x3 convolutions by fp32 Winograd
+// where that beats oneDNN's bf16 direct kernel (winograd_beats_bf16, in either layout; a forward
+// without autograd keeps bf16: conv3x3): under model.winograd auto; false keeps every
+// convolution bf16, true is refused for bf16.
 bool bf16_winograd_applies(const ModelConfig& m);
-// " (Winograd 3x3 convolutions)" where winograd_applies, " (wide 3x3 convolutions by fp32
-// Winograd)" where bf16_winograd_applies, else "": what the logs and reports add after the
+// " (Winograd 3x3 convolutions)" where winograd_applies, " (training's wide 3x3 convolutions by
+// fp32 Winograd)" where bf16_winograd_applies, else "": what the logs and reports add after the
 // precision.
 std::string winograd_note(const ModelConfig& m, bool channels_last);
 

@@ -55,7 +55,9 @@ TEST(Runtime, ResolvesWinograd) {
     // a bf16 model: its wide convolutions by fp32 Winograd under auto only, in either layout
     EXPECT_EQ(models::bf16_winograd_applies(m), mode == WinogradMode::automatic) << to_string(mode);
     EXPECT_EQ(models::winograd_note(m, /*channels_last=*/true),
-              mode == WinogradMode::automatic ? " (wide 3x3 convolutions by fp32 Winograd)" : "")
+              mode == WinogradMode::automatic
+                  ? " (training's wide 3x3 convolutions by fp32 Winograd)"
+                  : "")
         << to_string(mode);
   }
   EXPECT_EQ(ModelConfig{}.winograd, WinogradMode::automatic);

@@ -445,13 +445,18 @@ TEST(WinogradConv, Bf16ModelTakesFp32KernelsWhereFaster) {
     EXPECT_LT(rel(y, yd), 2e-3) << co;
     EXPECT_LT(rel(gw, gd), 1e-4) << co;
   }
-  // Narrow channels stay bf16: autocast's own convolution, to the bit.
+  // Narrow channels stay bf16: autocast's own convolution, to the bit; so does every shape in a
+  // forward without autograd (inference, validation).
   const auto x = torch::randn({2, 64, 32, 64}).to(torch::kBFloat16);
   const auto w = torch::randn({64, 64, 3, 3}) / 24;
+  const auto xw = torch::randn({1, 128, 64, 64}).to(torch::kBFloat16);
+  const auto ww = torch::randn({128, 128, 3, 3}) / 34;
   Bf16Autocast autocast;
   const auto y = conv3x3(x, w, {});
   EXPECT_EQ(y.scalar_type(), torch::kBFloat16);
   EXPECT_TRUE(torch::equal(y, torch::conv2d(x, w, {}, 1, 1)));
+  torch::NoGradGuard no_grad;
+  EXPECT_TRUE(torch::equal(conv3x3(xw, ww, {}), torch::conv2d(xw, ww, {}, 1, 1)));
 }
 
 }  // namespace

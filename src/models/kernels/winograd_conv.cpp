@@ -540,6 +540,10 @@ namespace {
 // and weights are rounded too).
 torch::Tensor conv3x3_in_bf16_model(const torch::Tensor& x, const torch::Tensor& w,
                                     const torch::Tensor& b) {
+  // Training only: a forward alone runs oneDNN's bf16 kernels at a better rate than their
+  // backward, and fp32 Winograd (with its casts and reorders) lost there (the 544x960 test-mode
+  // forward 8.51 s against 7.73 s with every convolution bf16, AVX-512 host).
+  if (!torch::GradMode::is_enabled()) return torch::conv2d(x, w, b, 1, 1);
   const bool narrow = x.device().is_cpu() && w.size(0) <= kTapsProductMaxOutputs &&
                       w.scalar_type() == torch::kFloat32 && x.dim() == 4 && x.numel() > 0;
   const bool wide = w.scalar_type() == torch::kFloat32 && winograd_beats_bf16(x, w);

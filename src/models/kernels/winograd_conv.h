@@ -116,8 +116,9 @@ bool winograd_beats_bf16(const torch::Tensor& x, const torch::Tensor& w);
 // A 3x3, stride 1, padding 1 convolution. Under model.winograd (winograd_enabled(): the model's
 // fast convolution path) a narrow output by the taps product above, else Winograd where supported
 // and faster (a channels-last input is made NCHW for it); otherwise torch::conv2d. In a bf16
-// model (CPU autocast to bf16 on) the same two where winograd_beats_bf16 (the taps product
-// always), in fp32 with a bf16 output; the rest bf16 as autocast runs them.
+// model (CPU autocast to bf16 on) in training (autograd on) the same two where
+// winograd_beats_bf16 (the taps product always), in fp32 with a bf16 output; the rest, and every
+// convolution of a forward without autograd, bf16 as autocast runs them.
 torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b);
 
 // m(x), through conv3x3 when Winograd is enabled and m is a 3x3 convolution with stride 1,
