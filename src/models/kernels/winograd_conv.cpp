@@ -410,11 +410,18 @@ WinogradEverywhereScope::WinogradEverywhereScope() : previous_(t_everywhere) {
 }
 WinogradEverywhereScope::~WinogradEverywhereScope() { t_everywhere = previous_; }
 
-bool taps_product_applies(const torch::Tensor& x, const torch::Tensor& w) {
-  return x.device().is_cpu() && x.scalar_type() == torch::kFloat32 &&
-         w.scalar_type() == torch::kFloat32 && x.dim() == 4 && w.dim() == 4 &&
+namespace {
+// The taps product's shapes, whatever x's dtype (a bf16 model casts x to fp32 for it).
+bool taps_product_shapes(const torch::Tensor& x, const torch::Tensor& w) {
+  return x.device().is_cpu() && x.dim() == 4 && w.dim() == 4 &&
          w.size(0) <= kTapsProductMaxOutputs && w.size(1) == x.size(1) && w.size(2) == 3 &&
          w.size(3) == 3 && x.numel() > 0;
+}
+}  // namespace
+
+bool taps_product_applies(const torch::Tensor& x, const torch::Tensor& w) {
+  return x.scalar_type() == torch::kFloat32 && w.scalar_type() == torch::kFloat32 &&
+         taps_product_shapes(x, w);
 }
 
 namespace {
@@ -544,16 +551,15 @@ torch::Tensor conv3x3_in_bf16_model(const torch::Tensor& x, const torch::Tensor&
   // backward, and fp32 Winograd (with its casts and reorders) lost there (the 544x960 test-mode
   // forward 8.51 s against 7.73 s with every convolution bf16, AVX-512 host).
   if (!torch::GradMode::is_enabled()) return torch::conv2d(x, w, b, 1, 1);
-  const bool narrow = x.device().is_cpu() && w.size(0) <= kTapsProductMaxOutputs &&
-                      w.scalar_type() == torch::kFloat32 && x.dim() == 4 && x.numel() > 0;
-  const bool wide = w.scalar_type() == torch::kFloat32 && winograd_beats_bf16(x, w);
+  const bool fp32_weights = w.scalar_type() == torch::kFloat32;
+  const bool narrow = fp32_weights && taps_product_shapes(x, w);
+  const bool wide = fp32_weights && winograd_beats_bf16(x, w);
   if (narrow || wide) {
     NoAutocast fp32(kAutocast);
     const auto xf = x.to(torch::kFloat32, /*non_blocking=*/false, /*copy=*/false,
                          torch::MemoryFormat::Contiguous);
     const auto bf = b.defined() ? b.to(torch::kFloat32) : b;
-    if (narrow && taps_product_applies(xf, w))
-      return conv3x3_taps_product(xf, w, bf).to(torch::kBFloat16);
+    if (narrow) return conv3x3_taps_product(xf, w, bf).to(torch::kBFloat16);
     if (winograd_supports(xf, w)) return conv3x3_winograd(xf, w, bf).to(torch::kBFloat16);
   }
   return torch::conv2d(x, w, b, 1, 1);  // under autocast: bf16
