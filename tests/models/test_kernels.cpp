@@ -276,12 +276,57 @@ TEST(NormActKernel, TrainingInstanceNormMatchesFloat64) {
     EXPECT_TRUE(torch::equal(y, y32)) << ey;
     EXPECT_LT(eg, 2.5e-7);
   }
-  // Not for channels-last, bf16, or under kernel_choice() aten: ATen's autograd.
-  auto xc = x0.contiguous(torch::MemoryFormat::ChannelsLast).requires_grad_(true);
-  EXPECT_EQ(defom::models::norm_act_path(norm, xc), KernelPath::kAten);
+  // Not for NCHW bf16, or under kernel_choice() aten: ATen's autograd.
+  auto xb = x0.to(torch::kBFloat16).requires_grad_(true);
+  EXPECT_EQ(defom::models::norm_act_path(norm, xb), KernelPath::kAten);
   KernelsScope aten(KernelChoice::kAten);
   auto x = x0.clone().requires_grad_(true);
   EXPECT_EQ(defom::models::norm_act_path(norm, x), KernelPath::kAten);
+  auto xc = x0.contiguous(torch::MemoryFormat::ChannelsLast).requires_grad_(true);
+  EXPECT_EQ(defom::models::norm_act_path(norm, xc), KernelPath::kAten);
+}
+
+// The channels-last training kernel (norm_act.cpp, InstanceNormReluCl), float32 and bf16: output
+// and input gradient channels-last, against float64 from the same stored input and output
+// gradient, relative to the largest value. float32: measured y 8.6e-8 and dx 9.5e-8 on the
+// AVX-512 host (plain C++ compiled for the baseline ISA: the same rounding on every CPU kind;
+// the NCHW kernel's bound above). bf16: the one rounding of each output to bf16, at most 2^-8 of
+// it (bf16's unit roundoff; measured 3.5e-3 and 2.7e-3), plus the float arithmetic's 1e-6.
+TEST(NormActKernel, TrainingInstanceNormChannelsLast) {
+  KernelsScope kernels(KernelChoice::kAuto);
+  torch::manual_seed(12);
+  auto norm = defom::models::make_norm("instance", 24);
+  for (auto dtype : {torch::kFloat32, torch::kBFloat16}) {
+    const auto x0 = (torch::randn({2, 24, 37, 53}) * 3 + 1)
+                        .to(dtype)
+                        .contiguous(torch::MemoryFormat::ChannelsLast);
+    const auto gy =
+        torch::randn({2, 24, 37, 53}).to(dtype).contiguous(torch::MemoryFormat::ChannelsLast);
+    const double bound = dtype == torch::kFloat32 ? 2.5e-7 : std::ldexp(1.0, -8) + 1e-6;
+    for (bool relu : {true, false}) {
+      auto x = x0.clone().requires_grad_(true);
+      ASSERT_EQ(defom::models::norm_act_path(norm, x), KernelPath::kGeneric);
+      auto y = defom::models::norm_act(norm, x, relu);
+      EXPECT_TRUE(y.is_contiguous(torch::MemoryFormat::ChannelsLast));
+      EXPECT_EQ(y.scalar_type(), dtype);
+      y.backward(gy);
+      EXPECT_TRUE(x.grad().is_contiguous(torch::MemoryFormat::ChannelsLast));
+      EXPECT_EQ(x.grad().scalar_type(), dtype);
+      auto x64 = x0.to(torch::kFloat64).contiguous().requires_grad_(true);
+      auto y64 = torch::instance_norm(x64, {}, {}, {}, {}, true, 0.0, 1e-5, false);
+      if (relu) y64 = torch::relu(y64);
+      y64.backward(gy.to(torch::kFloat64).contiguous());
+      const auto err = [](const torch::Tensor& a, const torch::Tensor& ref) {
+        return (a.to(torch::kFloat64) - ref).abs().max().item<double>() /
+               ref.abs().max().item<double>();
+      };
+      const double ey = err(y, y64), eg = err(x.grad(), x64.grad());
+      std::cout << c10::toString(dtype) << (relu ? " relu" : " no relu") << ": y " << ey << ", dx "
+                << eg << "\n";
+      EXPECT_LT(ey, bound);
+      EXPECT_LT(eg, bound);
+    }
+  }
 }
 
 }  // namespace

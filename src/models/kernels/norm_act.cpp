@@ -1,6 +1,7 @@
 #include "models/kernels/norm_act.h"
 
 #include <ATen/Parallel.h>
+#include <ATen/record_function.h>
 
 #include <algorithm>
 #include <cmath>
@@ -19,21 +20,24 @@ namespace {
 // y = x * scale[c] + shift[c] (then ReLU) over a channels-last (B, H, W, C) buffer, in place.
 // scale/shift: (B, C) for instance norm, (1, C) broadcast over the batch for batch norm.
 // T is float or BFloat16 (model.precision bf16); arithmetic is in float.
+// y may be x (in place).
 template <typename T>
-void affine_act_cl(T* x, int64_t B, int64_t HW, int64_t C, const std::vector<float>& scale,
-                   const std::vector<float>& shift, bool per_sample, bool relu) {
+void affine_act_cl(const T* x, T* y, int64_t B, int64_t HW, int64_t C,
+                   const std::vector<float>& scale, const std::vector<float>& shift,
+                   bool per_sample, bool relu) {
   at::parallel_for(0, B * HW, 2048, [&](int64_t begin, int64_t end) {
     for (int64_t p = begin; p < end; ++p) {
       const int64_t b = per_sample ? p / HW : 0;
       const float* sc = scale.data() + b * C;
       const float* sh = shift.data() + b * C;
-      T* px = x + p * C;
+      const T* px = x + p * C;
+      T* py = y + p * C;
       if (relu) {
         for (int64_t c = 0; c < C; ++c)
-          px[c] = static_cast<T>(std::max(static_cast<float>(px[c]) * sc[c] + sh[c], 0.f));
+          py[c] = static_cast<T>(std::max(static_cast<float>(px[c]) * sc[c] + sh[c], 0.f));
       } else {
         for (int64_t c = 0; c < C; ++c)
-          px[c] = static_cast<T>(static_cast<float>(px[c]) * sc[c] + sh[c]);
+          py[c] = static_cast<T>(static_cast<float>(px[c]) * sc[c] + sh[c]);
       }
     }
   });
@@ -238,17 +242,154 @@ struct InstanceNormRelu : torch::autograd::Function<InstanceNormRelu> {
   }
 };
 
+// The same instance norm + ReLU on a channels-last (B, H, W, C) float32 or bf16 tensor (training
+// a channels-last model: the bf16 step's encoders). ATen's instance norm runs batch_norm on a
+// (1, B C, H, W) view, which for channels-last input is a reshape copy to NCHW, an NCHW output
+// copied back, and an NCHW input gradient, against which the channels-last convolution before it
+// ran its backward at 196 against ~100 ms (4 x 64 x 256 x 512, bf16, AVX-512 host): about 1.2 s of
+// the 8.6 s bf16 step. Here the statistics are summed in double from the stored values (bf16 or
+// float) and each output is computed in float and rounded once; forward and backward keep the
+// layout. Saves x and y, as above.
+template <typename T>
+void instance_norm_backward_cl(const T* x, const T* y, const T* gy, T* gx, int64_t B, int64_t HW,
+                               int64_t C, const float* sc, const float* sh, bool relu) {
+  const int64_t chunks = std::max<int64_t>(1, std::min<int64_t>(HW / 4096, 64));
+  std::vector<double> sums(static_cast<size_t>(B * chunks * C * 2), 0.0);
+  at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
+    // Float partial sums per channel over blocks of at most 1024 pixels, added into double.
+    std::vector<float> ag(C), agx(C);
+    for (int64_t t = begin; t < end; ++t) {
+      const int64_t b = t / chunks, k = t % chunks;
+      const int64_t p0 = HW * k / chunks, p1 = HW * (k + 1) / chunks;
+      double* s = sums.data() + t * C * 2;
+      double* q = s + C;
+      const float* __restrict scb = sc + b * C;
+      const float* __restrict shb = sh + b * C;
+      for (int64_t q0 = p0; q0 < p1; q0 += 1024) {
+        std::fill(ag.begin(), ag.end(), 0.f);
+        std::fill(agx.begin(), agx.end(), 0.f);
+        float* __restrict a = ag.data();
+        float* __restrict ax = agx.data();
+        for (int64_t p = q0; p < std::min(p1, q0 + 1024); ++p) {
+          const T* __restrict px = x + (b * HW + p) * C;
+          const T* __restrict py = y + (b * HW + p) * C;
+          const T* __restrict pg = gy + (b * HW + p) * C;
+          for (int64_t c = 0; c < C; ++c) {
+            const float gv = static_cast<float>(pg[c]);
+            const float g = relu && !(static_cast<float>(py[c]) > 0.f) ? 0.f : gv;
+            a[c] += g;
+            ax[c] += g * (static_cast<float>(px[c]) * scb[c] + shb[c]);
+          }
+        }
+        for (int64_t c = 0; c < C; ++c) s[c] += a[c], q[c] += ax[c];
+      }
+    }
+  });
+  // The means of g and g x_hat per (sample, channel).
+  std::vector<float> mg(static_cast<size_t>(B * C)), mgx(static_cast<size_t>(B * C));
+  for (int64_t b = 0; b < B; ++b) {
+    for (int64_t c = 0; c < C; ++c) {
+      double s = 0, q = 0;
+      for (int64_t k = 0; k < chunks; ++k) {
+        s += sums[((b * chunks + k) * 2) * C + c];
+        q += sums[((b * chunks + k) * 2 + 1) * C + c];
+      }
+      mg[b * C + c] = static_cast<float>(s / static_cast<double>(HW));
+      mgx[b * C + c] = static_cast<float>(q / static_cast<double>(HW));
+    }
+  }
+  at::parallel_for(0, B * HW, 2048, [&](int64_t begin, int64_t end) {
+    for (int64_t p = begin; p < end; ++p) {
+      const int64_t b = p / HW;
+      const float* __restrict scb = sc + b * C;
+      const float* __restrict shb = sh + b * C;
+      const float* __restrict mgb = mg.data() + b * C;
+      const float* __restrict mgxb = mgx.data() + b * C;
+      const T* __restrict px = x + p * C;
+      const T* __restrict py = y + p * C;
+      const T* __restrict pg = gy + p * C;
+      T* __restrict pdx = gx + p * C;
+      for (int64_t c = 0; c < C; ++c) {
+        const float gv = static_cast<float>(pg[c]);
+        const float g = relu && !(static_cast<float>(py[c]) > 0.f) ? 0.f : gv;
+        const float xh = static_cast<float>(px[c]) * scb[c] + shb[c];
+        pdx[c] = static_cast<T>(scb[c] * (g - mgb[c] - xh * mgxb[c]));
+      }
+    }
+  });
+}
+
+struct InstanceNormReluCl : torch::autograd::Function<InstanceNormReluCl> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
+                               double eps, bool relu) {
+    RECORD_FUNCTION("defom::instance_norm_relu_cl", std::vector<c10::IValue>({x}));
+    const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
+    auto y = torch::empty_like(x, torch::MemoryFormat::ChannelsLast);
+    std::vector<float> scale, shift;
+    const auto run = [&](const auto* px, auto* py) {
+      instance_stats_cl(px, B, HW, C, eps, scale, shift);
+      affine_act_cl(px, py, B, HW, C, scale, shift, /*per_sample=*/true, relu);
+    };
+    if (x.scalar_type() == torch::kBFloat16) {
+      run(x.data_ptr<at::BFloat16>(), y.data_ptr<at::BFloat16>());
+    } else {
+      run(x.data_ptr<float>(), y.data_ptr<float>());
+    }
+    ctx->save_for_backward({x, y});
+    ctx->saved_data["scale"] = torch::tensor(scale);
+    ctx->saved_data["shift"] = torch::tensor(shift);
+    ctx->saved_data["relu"] = relu;
+    return y;
+  }
+
+  static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
+                                               torch::autograd::tensor_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const auto& x = saved[0];
+    const auto& y = saved[1];
+    const auto scale = ctx->saved_data["scale"].toTensor();
+    const auto shift = ctx->saved_data["shift"].toTensor();
+    const bool relu = ctx->saved_data["relu"].toBool();
+    const auto gy = grads[0].to(x.scalar_type()).contiguous(torch::MemoryFormat::ChannelsLast);
+    RECORD_FUNCTION("defom::instance_norm_relu_cl_backward", std::vector<c10::IValue>({x, gy}));
+    const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
+    auto gx = torch::empty_like(x, torch::MemoryFormat::ChannelsLast);
+    const float* psc = scale.data_ptr<float>();
+    const float* psh = shift.data_ptr<float>();
+    if (x.scalar_type() == torch::kBFloat16) {
+      instance_norm_backward_cl(x.data_ptr<at::BFloat16>(), y.data_ptr<at::BFloat16>(),
+                                gy.data_ptr<at::BFloat16>(), gx.data_ptr<at::BFloat16>(), B, HW, C,
+                                psc, psh, relu);
+    } else {
+      instance_norm_backward_cl(x.data_ptr<float>(), y.data_ptr<float>(), gy.data_ptr<float>(),
+                                gx.data_ptr<float>(), B, HW, C, psc, psh, relu);
+    }
+    return {gx, torch::Tensor(), torch::Tensor()};
+  }
+};
+
 // Whether `norm` is an instance norm the fused kernels compute (no affine, no running statistics).
 bool plain_instance_norm(const Norm& norm) {
   auto* in = norm.instance();
   return in && !in->options.affine() && !in->options.track_running_stats();
 }
 
-// Whether norm_act takes InstanceNormRelu: training (a graph is recorded) on NCHW float32.
+// Which training kernel norm_act takes (a graph is recorded): InstanceNormRelu on NCHW float32,
+// InstanceNormReluCl on channels-last float32 or bf16, else none (ATen's autograd).
+enum class TrainingKernel { kNone, kNchw, kChannelsLast };
+TrainingKernel training_kernel(const Norm& norm, const torch::Tensor& x) {
+  if (kernel_choice() == KernelChoice::kAten || !torch::GradMode::is_enabled() ||
+      !x.requires_grad() || x.dim() != 4 || !plain_instance_norm(norm))
+    return TrainingKernel::kNone;
+  const bool fp32 = x.scalar_type() == torch::kFloat32;
+  if (fp32 && x.is_contiguous()) return TrainingKernel::kNchw;
+  if ((fp32 || x.scalar_type() == torch::kBFloat16) &&
+      x.is_contiguous(torch::MemoryFormat::ChannelsLast))
+    return TrainingKernel::kChannelsLast;
+  return TrainingKernel::kNone;
+}
 bool training_kernel_applies(const Norm& norm, const torch::Tensor& x) {
-  return kernel_choice() != KernelChoice::kAten && torch::GradMode::is_enabled() &&
-         x.requires_grad() && x.dim() == 4 && x.scalar_type() == torch::kFloat32 &&
-         x.is_contiguous() && plain_instance_norm(norm);
+  return training_kernel(norm, x) != TrainingKernel::kNone;
 }
 
 }  // namespace
@@ -275,7 +416,14 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
   auto* in = norm.instance();
   auto* bn = norm.batch();
   const bool fast_in = in != nullptr;  // else an eval-mode batch norm (norm_act_path)
-  if (training_kernel_applies(norm, x)) return InstanceNormRelu::apply(x, in->options.eps(), relu);
+  switch (training_kernel(norm, x)) {
+    case TrainingKernel::kNchw:
+      return InstanceNormRelu::apply(x, in->options.eps(), relu);
+    case TrainingKernel::kChannelsLast:
+      return InstanceNormReluCl::apply(x, in->options.eps(), relu);
+    case TrainingKernel::kNone:
+      break;
+  }
   if (norm_act_path(norm, x) == KernelPath::kAten) {
     // ATen's instance norm answers channels-last input in NCHW; bring it back so the next
     // convolution (and, in training, its backward) does not reorder.
@@ -308,7 +456,7 @@ torch::Tensor norm_act(Norm& norm, torch::Tensor x, bool relu) {
       }
     }
     if (cl) {
-      affine_act_cl(data, B, HW, C, scale, shift, fast_in, relu);
+      affine_act_cl(data, data, B, HW, C, scale, shift, fast_in, relu);
     } else {
       affine_act_nchw(data, B, C, HW, scale, shift, fast_in, relu);
     }
