@@ -4,13 +4,14 @@
 # spread is the run-to-run spread) and in bf16 (the first bf16 seed sees the same batches as the
 # fp32 run with that seed). Every run is scored on the synthetic TEST split in fp32 (what the fp32
 # master weights learned); the bf16 runs also in bf16 (end to end). Prints a markdown table.
-# Usage: scripts/bf16_check.sh [--fp32-seeds "1234 1 2"] [--bf16-seeds "1234"]
+# Usage: scripts/bf16_check.sh [--fp32-seeds "1234 1 2 3 4 5 6 7"] [--bf16-seeds "1234"]
+# (eight fp32 seeds by default: three gave a fifth of their spread on an AVX-512 host, 2026-12-24)
 # Needs a finished scripts/quickstart.sh (datasets/Synthetic, checkpoints/quickstart/quickstart.pth).
 # Re-running resumes unfinished runs and skips finished ones. Without AVX-512 (F/BW/VL/DQ) bf16
 # runs on LibTorch's reference kernels and takes many times as long as fp32.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-FP32_SEEDS="1234 1 2"
+FP32_SEEDS="1234 1 2 3 4 5 6 7"
 BF16_SEEDS="1234"
 while [ $# -gt 0 ]; do
   case "$1" in
