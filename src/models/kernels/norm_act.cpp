@@ -175,6 +175,27 @@ inline void backward_sums(const float* x, const float* y, const float* gy, int64
   }
 }
 
+// What both training instance norms below save for their backward: x, y, the per-(sample,
+// channel) float32 scale = rstd and shift = -mean rstd, and whether the ReLU ran. (The backwards
+// name its members by references, not structured bindings: C++17 lambdas cannot capture those.)
+struct SavedNorm {
+  torch::Tensor x, y, scale, shift;
+  bool relu;
+};
+void save_norm(torch::autograd::AutogradContext* ctx, const torch::Tensor& x,
+               const torch::Tensor& y, const torch::Tensor& scale, const torch::Tensor& shift,
+               bool relu) {
+  ctx->save_for_backward({x, y});
+  ctx->saved_data["scale"] = scale;
+  ctx->saved_data["shift"] = shift;
+  ctx->saved_data["relu"] = relu;
+}
+SavedNorm saved_norm(torch::autograd::AutogradContext* ctx) {
+  const auto saved = ctx->get_saved_variables();
+  return {saved[0], saved[1], ctx->saved_data["scale"].toTensor().contiguous(),
+          ctx->saved_data["shift"].toTensor().contiguous(), ctx->saved_data["relu"].toBool()};
+}
+
 // Instance norm (no affine, no running statistics) and optionally a ReLU as one autograd function
 // on NCHW float32 (training; the Winograd and direct NCHW models' encoders). The forward is ATen's
 // own (native_batch_norm over the (1, N C, H, W) view, as torch::instance_norm runs it, and the
@@ -192,21 +213,15 @@ struct InstanceNormRelu : torch::autograd::Function<InstanceNormRelu> {
                                                    {}, {}, /*training=*/true, 0.0, eps);
     y = y.view(x.sizes());
     if (relu) y.relu_();
-    ctx->save_for_backward({x, y});
-    ctx->saved_data["scale"] = invstd;
-    ctx->saved_data["shift"] = -mean * invstd;
-    ctx->saved_data["relu"] = relu;
+    save_norm(ctx, x, y, invstd, -mean * invstd, relu);
     return y;
   }
 
   static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
                                                torch::autograd::tensor_list grads) {
-    const auto saved = ctx->get_saved_variables();
-    const auto& x = saved[0];
-    const auto& y = saved[1];
-    const auto scale = ctx->saved_data["scale"].toTensor().contiguous();
-    const auto shift = ctx->saved_data["shift"].toTensor().contiguous();
-    const bool relu = ctx->saved_data["relu"].toBool();
+    const SavedNorm saved = saved_norm(ctx);
+    const torch::Tensor &x = saved.x, &y = saved.y, &scale = saved.scale, &shift = saved.shift;
+    const bool relu = saved.relu;
     const auto gy = grads[0].contiguous();
     const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
     auto gx = torch::empty_like(x);
@@ -335,21 +350,15 @@ struct InstanceNormReluCl : torch::autograd::Function<InstanceNormReluCl> {
     } else {
       run(x.data_ptr<float>(), y.data_ptr<float>());
     }
-    ctx->save_for_backward({x, y});
-    ctx->saved_data["scale"] = torch::tensor(scale);
-    ctx->saved_data["shift"] = torch::tensor(shift);
-    ctx->saved_data["relu"] = relu;
+    save_norm(ctx, x, y, torch::tensor(scale), torch::tensor(shift), relu);
     return y;
   }
 
   static torch::autograd::tensor_list backward(torch::autograd::AutogradContext* ctx,
                                                torch::autograd::tensor_list grads) {
-    const auto saved = ctx->get_saved_variables();
-    const auto& x = saved[0];
-    const auto& y = saved[1];
-    const auto scale = ctx->saved_data["scale"].toTensor();
-    const auto shift = ctx->saved_data["shift"].toTensor();
-    const bool relu = ctx->saved_data["relu"].toBool();
+    const SavedNorm saved = saved_norm(ctx);
+    const torch::Tensor &x = saved.x, &y = saved.y, &scale = saved.scale, &shift = saved.shift;
+    const bool relu = saved.relu;
     const auto gy = grads[0].to(x.scalar_type()).contiguous(torch::MemoryFormat::ChannelsLast);
     RECORD_FUNCTION("defom::instance_norm_relu_cl_backward", std::vector<c10::IValue>({x, gy}));
     const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
