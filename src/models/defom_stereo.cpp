@@ -244,10 +244,15 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   std::optional<AutocastScope> fp32_corr;
   if (bf16) fp32_corr.emplace(false);  // the correlation volume and lookups stay fp32 (reference)
   // The motion encoder's convolutions follow the correlation's layout. Its windows are
-  // channels-last as they come; where NCHW is the faster layout (AVX2) an NCHW model takes them
-  // NCHW, as the reference's lookup returns them: its 64-channel convolutions there run about
-  // twice as fast forward + backward.
-  const auto corr_fmt = channels_last || channels_last_is_faster()
+  // channels-last as they come; an NCHW model takes them NCHW, as the reference's lookup returns
+  // them, where NCHW is the faster layout (AVX2: its 64-channel convolutions there run about
+  // twice as fast forward + backward) and where those convolutions run Winograd, which takes
+  // NCHW (channels-last windows made every iteration reorder the motion features to NCHW and
+  // back, forward and backward: 5 % of a 256x512 training process on the AVX-512 host).
+  const auto& motion_conv = update_block->encoder->convc2->weight;
+  const bool motion_winograd =
+      !bf16 && conv3x3_takes_winograd(B, motion_conv.size(1), motion_conv.size(0), h / f, w / f);
+  const auto corr_fmt = channels_last || (channels_last_is_faster() && !motion_winograd)
                             ? torch::MemoryFormat::ChannelsLast
                             : torch::MemoryFormat::Contiguous;
   CorrBlock1D corr_fn(fmap1, fmap2, cfg.corr_levels, cfg.corr_radius, cfg.scale_list,

@@ -376,10 +376,15 @@ bool onednn_products_with_avx2() { return host_has(Isa::kAvx2) && products_on_on
 int64_t winograd_min_channels() { return onednn_products_with_avx2() ? 32 : 96; }
 int64_t winograd_min_tiles() { return onednn_products_with_avx2() ? 64 : 128; }
 
+bool winograd_is_faster(int64_t batch, int64_t channels, int64_t out_channels, int64_t height,
+                        int64_t width) {
+  const int64_t tiles = batch * ((height + kTile - 1) / kTile) * ((width + kTile - 1) / kTile);
+  const int64_t min_channels = winograd_min_channels();
+  return channels >= min_channels && out_channels >= min_channels && tiles >= winograd_min_tiles();
+}
+
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w) {
-  const auto g = geometry_of(x);
-  const int64_t channels = winograd_min_channels();
-  return x.size(1) >= channels && w.size(0) >= channels && g.rows() * g.tw >= winograd_min_tiles();
+  return winograd_is_faster(x.size(0), x.size(1), w.size(0), x.size(2), x.size(3));
 }
 
 torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
@@ -403,6 +408,11 @@ WinogradProductsScope::WinogradProductsScope(WinogradProducts p) : previous_(t_p
 WinogradProductsScope::~WinogradProductsScope() { t_products = previous_; }
 
 bool winograd_enabled() { return t_winograd && kernel_choice() != KernelChoice::kAten; }
+bool conv3x3_takes_winograd(int64_t batch, int64_t channels, int64_t out_channels, int64_t height,
+                            int64_t width) {
+  return winograd_enabled() &&
+         (t_everywhere || winograd_is_faster(batch, channels, out_channels, height, width));
+}
 WinogradScope::WinogradScope(bool on) : previous_(t_winograd) { t_winograd = on; }
 WinogradScope::~WinogradScope() { t_winograd = previous_; }
 WinogradEverywhereScope::WinogradEverywhereScope() : previous_(t_everywhere) {
@@ -572,11 +582,11 @@ torch::Tensor conv3x3(const torch::Tensor& x, const torch::Tensor& w, const torc
       at::autocast::get_autocast_cpu_dtype() == at::kBFloat16)
     return conv3x3_in_bf16_model(x, w, b);
   if (winograd_enabled() && taps_product_applies(x, w)) return conv3x3_taps_product(x, w, b);
-  if (winograd_enabled() && x.scalar_type() == torch::kFloat32 && x.dim() == 4 &&
-      (t_everywhere || winograd_is_faster(x, w))) {
-    // Under a WinogradScope the model runs NCHW, and a channels-last input is the correlation
-    // lookups' layout (the motion encoder follows it): reordering it costs a memory pass, far
-    // less than the products saved.
+  if (x.scalar_type() == torch::kFloat32 && x.dim() == 4 &&
+      conv3x3_takes_winograd(x.size(0), x.size(1), w.size(0), x.size(2), x.size(3))) {
+    // Under a WinogradScope the model runs NCHW; a channels-last input is the correlation
+    // lookups' layout where the motion encoder's 64-channel convolutions stay direct
+    // (DEFOMStereo's forward): reordering it costs a memory pass, less than the products saved.
     const auto xn = x.contiguous();
     if (winograd_supports(xn, w)) return conv3x3_winograd(xn, w, b);
   }

@@ -23,6 +23,10 @@ bool winograd_supports(const torch::Tensor& x, const torch::Tensor& w);
 // narrow or small ones; where they break even depends on the CPU (`defom_bench --conv3x3` times
 // the model's shapes both ways: docs/performance.md).
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w);
+// The same from the shapes: a batch of `batch` inputs of `channels` x `height` x `width` and
+// `out_channels` outputs.
+bool winograd_is_faster(int64_t batch, int64_t channels, int64_t out_channels, int64_t height,
+                        int64_t width);
 // With the products on oneDNN's sgemm, on AVX2 and AVX-512 CPUs: 32 channels and 64 tiles.
 // Timed with AVX-512 (forward + backward at 128x256, batch 2: 32 -> 32 1.4x, 48 -> 48 1.6x;
 // 256 -> 256 at 64 tiles 1.4x) and with oneDNN held to AVX2 on the same CPU
@@ -66,6 +70,10 @@ int64_t winograd_filter_transforms();
 // oneDNN's channels-last convolutions); the choice is made in the forward, and the backward follows
 // it.
 bool winograd_enabled();
+// Whether conv3x3 on this thread runs an fp32 input of these shapes by Winograd (enabled, and
+// faster or forced everywhere): for a layout chosen before the input exists.
+bool conv3x3_takes_winograd(int64_t batch, int64_t channels, int64_t out_channels, int64_t height,
+                            int64_t width);
 class WinogradScope {
  public:
   explicit WinogradScope(bool on);
