@@ -388,6 +388,30 @@ TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
   EXPECT_EQ(winograd_filter_transforms() - t1, 1);
 }
 
+// The same for a channels-last weight (a bf16 channels-last model's master weights, which its
+// wide convolutions take to fp32 Winograd): kept, not transformed at every use; the values and
+// gradients within the bound above.
+TEST(WinogradConv, FilterTransformsKeptForAChannelsLastWeight) {
+  torch::manual_seed(4);
+  const auto x = torch::randn({1, 16, 12, 12});
+  auto w = (torch::randn({16, 16, 3, 3}) * 0.2)
+               .contiguous(torch::MemoryFormat::ChannelsLast)
+               .requires_grad_();
+  ASSERT_FALSE(w.is_contiguous());
+  const int64_t t0 = winograd_filter_transforms();
+  auto y = x;
+  for (int i = 0; i < 3; ++i) y = conv3x3_winograd(y, w, {});
+  EXPECT_EQ(winograd_filter_transforms() - t0, 2);
+  const auto gw = torch::autograd::grad({y.square().sum()}, {w})[0];
+  EXPECT_EQ(winograd_filter_transforms() - t0, 4);
+  const auto wd = w.detach().to(torch::kFloat64).contiguous().requires_grad_();
+  auto yd = x.to(torch::kFloat64);
+  for (int i = 0; i < 3; ++i) yd = torch::conv2d(yd, wd, {}, 1, 1);
+  const auto gd = torch::autograd::grad({yd.square().sum()}, {wd})[0];
+  EXPECT_LT(rel(y, yd), 5e-6);
+  EXPECT_LT(rel(gw, gd), 5e-6);
+}
+
 // A bf16 model (CPU autocast to bf16, model.winograd auto) sends its wide 3x3 convolutions and the
 // disparity heads' narrow one to the fp32 kernels, with the fp32 master weights, and rounds only
 // their output to bf16; the rest run as autocast runs them.

@@ -123,7 +123,7 @@ torch::Tensor filter_transform_matrix() {
   return kg;
 }
 
-// U[f] = (G w G^T)[f] as (36, Co, C): the left factors of the batched product.
+// U[f] = (G w G^T)[f] as (36, Co, C): the left factors of the batched product; w in any layout.
 torch::Tensor filter_transform(const torch::Tensor& w) {
   const int64_t Co = w.size(0), C = w.size(1);
   return torch::mm(filter_transform_matrix(), w.reshape({Co * C, 9}).t()).view({kFreq, Co, C});
@@ -392,8 +392,10 @@ torch::Tensor conv3x3_winograd(const torch::Tensor& x, const torch::Tensor& w,
   TORCH_CHECK(winograd_supports(x, w), "conv3x3_winograd: unsupported input ", x.sizes(),
               " / weight ", w.sizes());
   // An autograd function's inputs must be defined: no bias is a zero one (no gradient asked).
-  return WinogradConv3x3::apply(x, w.contiguous(),
-                                b.defined() ? b : torch::zeros({w.size(0)}, w.options()));
+  // w as it is, whatever its layout (filter_transform reads any): the FilterCache keys on the
+  // tensor, and a contiguous copy of a channels-last weight (a bf16 channels-last model's) would
+  // be a new tensor at every call, its filters transformed every time.
+  return WinogradConv3x3::apply(x, w, b.defined() ? b : torch::zeros({w.size(0)}, w.options()));
 }
 
 void clear_winograd_filter_cache() { filter_cache().clear(); }
