@@ -249,6 +249,7 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   // twice as fast forward + backward) and where those convolutions run Winograd, which takes
   // NCHW (channels-last windows made every iteration reorder the motion features to NCHW and
   // back, forward and backward: 5 % of a 256x512 training process on the AVX-512 host).
+  // (A bf16 model's 64-channel convolutions stay bf16 direct: conv3x3_in_bf16_model.)
   const auto& motion_conv = update_block->encoder->convc2->weight;
   const bool motion_winograd =
       !bf16 && conv3x3_takes_winograd(B, motion_conv.size(1), motion_conv.size(0), h / f, w / f);

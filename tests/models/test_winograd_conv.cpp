@@ -349,6 +349,17 @@ TEST(WinogradConv, InferenceModeThenTraining) {
 // the suite's Winograd-against-float64 5e-6 (measured here 1.8e-6 for three chained convolutions,
 // 1.3e-6 for their weight gradient, 1.1e-6 for one, on the AVX-512 host); a stale transform is
 // off by O(1).
+// y = three chained 3x3 convolutions of x with w (padding 1), in float64, and dy/dw of
+// y.square().sum(): what three iterations' Winograd convolutions are checked against.
+std::pair<torch::Tensor, torch::Tensor> three_uses_float64(const torch::Tensor& x,
+                                                           const torch::Tensor& w) {
+  const auto wd = w.detach().to(torch::kFloat64).contiguous().requires_grad_();
+  auto yd = x.to(torch::kFloat64);
+  for (int i = 0; i < 3; ++i) yd = torch::conv2d(yd, wd, {}, 1, 1);
+  const auto gd = torch::autograd::grad({yd.square().sum()}, {wd})[0];
+  return {yd, gd};
+}
+
 TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
   torch::manual_seed(3);
   const auto x = torch::randn({1, 16, 12, 12});
@@ -364,10 +375,7 @@ TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
   const auto gw = torch::autograd::grad({y.square().sum()}, {w})[0];
   EXPECT_EQ(winograd_filter_transforms() - t0, 4);  // the flipped filters likewise
   {
-    const auto wd = w.detach().to(torch::kFloat64).requires_grad_();
-    auto yd = x.to(torch::kFloat64);
-    for (int i = 0; i < 3; ++i) yd = torch::conv2d(yd, wd, {}, 1, 1);
-    const auto gd = torch::autograd::grad({yd.square().sum()}, {wd})[0];
+    const auto [yd, gd] = three_uses_float64(x, w);
     EXPECT_LT(rel(y, yd), 5e-6);
     EXPECT_LT(rel(gw, gd), 5e-6);
   }
@@ -404,10 +412,7 @@ TEST(WinogradConv, FilterTransformsKeptForAChannelsLastWeight) {
   EXPECT_EQ(winograd_filter_transforms() - t0, 2);
   const auto gw = torch::autograd::grad({y.square().sum()}, {w})[0];
   EXPECT_EQ(winograd_filter_transforms() - t0, 4);
-  const auto wd = w.detach().to(torch::kFloat64).contiguous().requires_grad_();
-  auto yd = x.to(torch::kFloat64);
-  for (int i = 0; i < 3; ++i) yd = torch::conv2d(yd, wd, {}, 1, 1);
-  const auto gd = torch::autograd::grad({yd.square().sum()}, {wd})[0];
+  const auto [yd, gd] = three_uses_float64(x, w);
   EXPECT_LT(rel(y, yd), 5e-6);
   EXPECT_LT(rel(gw, gd), 5e-6);
 }

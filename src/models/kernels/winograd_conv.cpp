@@ -216,11 +216,14 @@ torch::Tensor filter_grad_to_weights(const torch::Tensor& dU) {
   return torch::mm(dU.view({kFreq, Co * C}).t(), G).view({Co, C, 3, 3});
 }
 
-Geometry geometry_of(const torch::Tensor& x) {
-  Geometry g{x.size(0), x.size(2), x.size(3), 0, 0};
+Geometry geometry_of(int64_t batch, int64_t height, int64_t width) {
+  Geometry g{batch, height, width, 0, 0};
   g.th = (g.H + kTile - 1) / kTile;
   g.tw = (g.W + kTile - 1) / kTile;
   return g;
+}
+Geometry geometry_of(const torch::Tensor& x) {
+  return geometry_of(x.size(0), x.size(2), x.size(3));
 }
 
 // The chunks' workspace, kept per thread and grown as needed: the transformed tiles are 2.25x
@@ -378,9 +381,10 @@ int64_t winograd_min_tiles() { return onednn_products_with_avx2() ? 64 : 128; }
 
 bool winograd_is_faster(int64_t batch, int64_t channels, int64_t out_channels, int64_t height,
                         int64_t width) {
-  const int64_t tiles = batch * ((height + kTile - 1) / kTile) * ((width + kTile - 1) / kTile);
+  const auto g = geometry_of(batch, height, width);
   const int64_t min_channels = winograd_min_channels();
-  return channels >= min_channels && out_channels >= min_channels && tiles >= winograd_min_tiles();
+  return channels >= min_channels && out_channels >= min_channels &&
+         g.rows() * g.tw >= winograd_min_tiles();
 }
 
 bool winograd_is_faster(const torch::Tensor& x, const torch::Tensor& w) {
