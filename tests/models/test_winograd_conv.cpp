@@ -56,10 +56,10 @@ TEST_P(WinogradConv, MatchesConv2dForwardAndBackward) {
   const auto yd = torch::conv2d(xd, wd, bd, 1, 1);
   const auto gd = torch::autograd::grad({yd}, {xd, wd, bd}, {gy.to(torch::kFloat64)});
 
-  // Measured on these shapes: forward, input and weight gradients 3e-7 to 1.5e-6 relative, bias
-  // gradient 9e-8 (float32's direct convolution: ~1e-6; F(4x4, 3x3)'s transform constants reach
-  // 8 and 1/24, and its error grows with the channels: 3e-6 at 384). One coefficient off by
-  // 1e-3 gives 2.6e-3.
+  // Measured on these shapes (AVX-512 host): forward 1.9e-7 to 1.4e-6 relative, input gradient
+  // 4e-7 to 1.7e-6, weight gradient 2.9e-7 to 3.2e-6, bias gradient 3.5e-8 to 1.3e-7 (float32's
+  // direct convolution: ~1e-6; F(4x4, 3x3)'s transform constants reach 8 and 1/24, and its error
+  // grows with the channels: 3e-6 at 384). One coefficient off by 1e-3 gives 2.6e-3.
   ASSERT_EQ(y.sizes(), yd.sizes());
   std::printf("relative errors: y %.2g, dx %.2g, dw %.2g, db %.2g\n", rel(y, yd), rel(g[0], gd[0]),
               rel(g[1], gd[1]), rel(g[2], gd[2]));
@@ -109,6 +109,36 @@ TEST(WinogradConv, BiasGradientWithAndWithoutTheWeights) {
                 rel(gb, expected));
     EXPECT_LT(rel(gb, expected), 5e-7);  // measured 1e-7 and 1.5e-7 (float32 sums of 1440)
   }
+}
+
+// The backward computes each gradient asked for alone as it does all three together (one adjoint
+// transform of gy serves the input and the weight gradients): a frozen input (the weights'
+// gradient only) and frozen weights (the input's only) get the same values.
+TEST(WinogradConv, GradientsAloneAsTogether) {
+  torch::manual_seed(12);
+  const auto x = torch::randn({2, 48, 20, 36});
+  const auto w = torch::randn({40, 48, 3, 3}) / std::sqrt(9.0 * 48);
+  const auto b = torch::randn({40});
+  const auto gy = torch::randn({2, 40, 20, 36});
+  const auto grads = [&](bool gx, bool gw) {
+    const auto xg = x.clone().requires_grad_(gx);
+    const auto wg = w.clone().requires_grad_(gw);
+    const auto bg = b.clone().requires_grad_();
+    std::vector<torch::Tensor> in;
+    if (gx) in.push_back(xg);
+    if (gw) in.push_back(wg);
+    in.push_back(bg);
+    return torch::autograd::grad({conv3x3_winograd(xg, wg, bg)}, in, {gy});
+  };
+  const auto all = grads(true, true);
+  const auto only_x = grads(true, false);
+  const auto only_w = grads(false, true);
+  // The same operations in the same order: measured equal; 1e-7 leaves room for a product kernel
+  // that rounds differently with another buffer's alignment (the Winograd error itself is 1e-6).
+  EXPECT_LT(rel(only_x[0], all[0].to(torch::kFloat64)), 1e-7);
+  EXPECT_LT(rel(only_x[1], all[2].to(torch::kFloat64)), 1e-7);
+  EXPECT_LT(rel(only_w[0], all[1].to(torch::kFloat64)), 1e-7);
+  EXPECT_LT(rel(only_w[1], all[2].to(torch::kFloat64)), 1e-7);
 }
 
 // The transforms run the highest variant the CPU has (a dispatch on the CPU model instead of its

@@ -96,6 +96,27 @@ void adjoint_output(const torch::Tensor& gy, const Geometry& g, const Chunk& ch,
   });
 }
 
+// Chunk `ch` of the input gradient gx from dV (36, C, tiles), the gradient of V. Parallel over
+// the channels only: neighbouring tile rows overlap in two image rows, so each plane's rows run
+// in order on one thread (and the chunks, in order, continue them).
+void adjoint_input(const torch::Tensor& dV, const Geometry& g, const Chunk& ch,
+                   const torch::Tensor& gx) {
+  const auto& tf = winograd::transforms(winograd::transforms_path());
+  const int64_t C = gx.size(1), tw = g.tw, fs = dV.stride(0), cs = dV.stride(1);
+  const float* v = dV.data_ptr<float>();
+  float* X = gx.data_ptr<float>();
+  const int64_t scratch = winograd::input_adjoint_row_scratch(g);
+  at::parallel_for(0, C, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> buf(scratch);
+    for (int64_t c = begin; c < end; ++c) {
+      for (int64_t r = ch.r0; r < ch.r1; ++r) {
+        float* plane = X + ((r / g.th) * C + c) * g.H * g.W;
+        tf.input_adjoint_row(v + c * cs + (r - ch.r0) * tw, fs, g, r % g.th, plane, buf.data());
+      }
+    }
+  });
+}
+
 // Chunk `ch` of y from M (36, Co, tiles).
 void transform_output(const torch::Tensor& M, const Geometry& g, const Chunk& ch, const float* bias,
                       const torch::Tensor& y) {
@@ -129,11 +150,11 @@ torch::Tensor filter_transform(const torch::Tensor& w) {
   return torch::mm(filter_transform_matrix(), w.reshape({Co * C, 9}).t()).view({kFreq, Co, C});
 }
 
-// U of w, or of the flipped weights the input gradient convolves with (`for_input_grad`: w rotated
-// by 180 degrees, its channels swapped), kept from a weight's second use while it is unchanged. The
-// update block's convolutions run with the same weights in every iteration of a forward and of its
-// backward, and transforming them is not free (256 x 384: ~0.7 ms, ~1.2 ms flipped, on the AVX-512
-// host; about 0.17 s of a training step with 18 iterations, all but one of them repeated). An entry
+// U of w, or U^T, each frequency's matrix transposed, which the input gradient's products take
+// (`for_input_grad`), kept from a weight's second use while it is unchanged. The update block's
+// convolutions run with the same weights in every iteration of a forward and of its backward, and
+// transforming them is not free (256 x 384: ~0.7 ms on the AVX-512 host, U^T a copy more; about
+// 0.17 s of a training step with 18 iterations, all but one of them repeated). An entry
 // is valid for the same tensor (its TensorImpl, held by a weak reference, which keeps the address
 // from being reused until the entry goes), the same version (any in-place change through the tensor
 // or its detach()) and the same data pointer (set_data); DEFOMStereo's forward also empties the
@@ -172,9 +193,7 @@ class FilterCache {
  private:
   static torch::Tensor transform(const torch::Tensor& w, bool for_input_grad) {
     ++computed;
-    // The transposed convolution of a stride-1, padding-1 3x3 filter is the same correlation
-    // with the filter rotated by 180 degrees and its channels swapped.
-    return filter_transform(for_input_grad ? w.flip({2, 3}).transpose(0, 1).contiguous() : w);
+    return for_input_grad ? filter_transform(w).transpose(1, 2).contiguous() : filter_transform(w);
   }
   using Weak = c10::weak_intrusive_ptr<c10::TensorImpl, c10::UndefinedTensorImpl>;
   struct Entry {
@@ -302,25 +321,33 @@ torch::Tensor winograd_forward(const torch::Tensor& x, const torch::Tensor& U,
   return y;
 }
 
-// dU (36, Co, C) = sum over the tiles of dM V^T: the weight gradient in the transformed domain;
-// and, when `gb` is given, the bias gradient: the sum of gy, which is the sum over the tiles of
-// dM's frequency 7 (row and column 1 of A sum a tile's four entries), a sixteenth of gy to read
-// (one value per 4x4 tile).
-torch::Tensor winograd_filter_grad(const torch::Tensor& x, const torch::Tensor& gy,
-                                   torch::Tensor* gb) {
-  const auto g = geometry_of(x);
+// The backward from the output gradient's adjoint transform dM = A gy A^T, shared: the weight
+// gradient in the transformed domain dU (36, Co, C) = sum over the tiles of dM V^T (when `dU`),
+// the bias gradient from dM's frequency 7 (when `gb`), and the input gradient (when `Ut`, U with
+// each frequency's matrix transposed, (36, C, Co)) as the forward's adjoint, gx = the sum of
+// B (U^T dM) B^T over the overlapping tiles: the exact gradient of the Winograd forward, one
+// transform of gy for both gradients.
+void winograd_backward(const torch::Tensor& x, const torch::Tensor& gy, const torch::Tensor& Ut,
+                       torch::Tensor* gx, torch::Tensor* dU, torch::Tensor* gb) {
+  const auto g = geometry_of(gy);
   const int64_t C = x.size(1), Co = gy.size(1);
-  auto dU = torch::zeros({kFreq, Co, C}, x.options());
-  if (gb) *gb = torch::zeros({Co}, x.options());
+  if (gx) *gx = torch::empty({g.N, C, g.H, g.W}, gy.options());
+  if (dU) *dU = torch::zeros({kFreq, Co, C}, gy.options());
+  if (gb) *gb = torch::zeros({Co}, gy.options());
   for_chunks(g, [&](const Chunk& ch) {
-    const auto V = workspace(0, C, ch.tiles(g), x.options());
-    const auto dM = workspace(1, Co, ch.tiles(g), x.options());
-    transform_input(x, g, ch, V);
+    auto V = workspace(0, C, ch.tiles(g), gy.options());
+    const auto dM = workspace(1, Co, ch.tiles(g), gy.options());
     adjoint_output(gy, g, ch, dM);
-    frequency_products(dM, V, /*transpose_b=*/true, /*accumulate=*/true, dU);
+    if (dU) {
+      transform_input(x, g, ch, V);
+      frequency_products(dM, V, /*transpose_b=*/true, /*accumulate=*/true, *dU);
+    }
     if (gb) gb->add_(dM.select(0, kTileSumFreq).sum(1));
+    if (gx) {
+      frequency_products(Ut, dM, /*transpose_b=*/false, /*accumulate=*/false, V);  // dV
+      adjoint_input(V, g, ch, *gx);
+    }
   });
-  return dU;
 }
 
 // fp32 throughout, also when a bf16 model calls it under CPU autocast (its filter transform and
@@ -348,14 +375,16 @@ struct WinogradConv3x3 : torch::autograd::Function<WinogradConv3x3> {
     const auto gy = grads[0].contiguous();
     RECORD_FUNCTION("defom::winograd_conv3x3_backward", std::vector<c10::IValue>({x, gy}));
     torch::Tensor gx, gw, gb;
-    if (ctx->needs_input_grad(0))
-      gx = winograd_forward(gy, filter_cache().get(w, /*for_input_grad=*/true), torch::Tensor());
-    if (ctx->needs_input_grad(1)) {
-      gw = filter_grad_to_weights(
-          winograd_filter_grad(x, gy, ctx->needs_input_grad(2) ? &gb : nullptr));
-    } else if (ctx->needs_input_grad(2)) {
-      gb = gy.sum({0, 2, 3});
+    const bool want_gx = ctx->needs_input_grad(0), want_gw = ctx->needs_input_grad(1);
+    if (!want_gx && !want_gw) {
+      if (ctx->needs_input_grad(2)) gb = gy.sum({0, 2, 3});
+      return {gx, gw, gb};
     }
+    torch::Tensor Ut, dU;
+    if (want_gx) Ut = filter_cache().get(w, /*for_input_grad=*/true);
+    winograd_backward(x, gy, Ut, want_gx ? &gx : nullptr, want_gw ? &dU : nullptr,
+                      ctx->needs_input_grad(2) ? &gb : nullptr);
+    if (want_gw) gw = filter_grad_to_weights(dU);
     return {gx, gw, gb};
   }
 };

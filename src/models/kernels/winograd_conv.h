@@ -2,8 +2,8 @@
 // Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016): each 4x4 output tile is
 // A^T [(G g G^T) . (B^T d B)] A, 36 products per input/output channel pair instead of 144, the
 // 36 "frequencies" of all tiles multiplied as one batched matrix product. Forward and backward
-// (the input gradient is the same algorithm on the flipped weights; the weight gradient is a
-// batched product in the transformed domain) as one autograd function.
+// (the forward's adjoint: both gradients from one transform of the output gradient, batched
+// products in the transformed domain) as one autograd function.
 //
 // Opt-in (`model.winograd`, WinogradScope): its rounding differs from the direct
 // convolution's (~3e-6 relative in fp32 against ~1e-6), which the golden parity tests measure.

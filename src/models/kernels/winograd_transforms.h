@@ -42,6 +42,11 @@ struct Transforms {
   // (zero outside the image).
   void (*output_adjoint_row)(const float* plane, const Geometry& g, int64_t ty, float* dM,
                              int64_t fs, bool stream, float* scratch);
+  // The input transform's adjoint, into the input gradient's plane: B dV B^T for the row's tiles,
+  // added where neighbouring tiles overlap. Writes rows 4 ty .. 4 ty + 4 and adds to rows
+  // 4 ty - 1 and 4 ty (tile row ty - 1's share): call it for a plane's tile rows in order.
+  void (*input_adjoint_row)(const float* dV, int64_t fs, const Geometry& g, int64_t ty,
+                            float* plane, float* scratch);
 };
 
 // (the row buffers' last block reads up to kLanes floats past them)
@@ -51,6 +56,9 @@ inline int64_t input_row_scratch(const Geometry& g) {
 inline int64_t output_row_scratch(const Geometry& g) { return (kIn + kTile) * kTile * g.tw; }
 inline int64_t output_adjoint_row_scratch(const Geometry& g) {
   return kTile * kTile * g.tw + kTile * kIn * g.tw + kLanes;
+}
+inline int64_t input_adjoint_row_scratch(const Geometry& g) {
+  return kFreq * g.tw + 1 + kIn * (g.tw + 2);
 }
 
 // The variants: kGeneric (the x86-64 baseline, SSE2), kAvx2 (AVX2 + FMA), kAvx512 (AVX-512 F, BW,

@@ -115,16 +115,30 @@ inline void apply_a(const T* v, T* o) {
   o[5] = v[3];
 }
 
-// Which of the three a tile transform applies.
-enum class Op { kBt, kAt, kA };
+// B (6x6), the adjoint of B^T: o[i] = sum_k B^T[k][i] v[k].
+template <typename T>
+inline void apply_b(const T* v, T* o) {
+  const T a = v[1] + v[2], b = v[2] - v[1], c = v[3] + v[4], e = v[4] - v[3];
+  o[0] = 4.f * v[0];
+  o[1] = 4.f * (b + v[5]) + 2.f * e;
+  o[2] = -5.f * v[0] - 4.f * a - c;
+  o[3] = -b - 2.f * e - 5.f * v[5];
+  o[4] = v[0] + a + c;
+  o[5] = v[5];
+}
+
+// Which of the four a tile transform applies.
+enum class Op { kBt, kAt, kA, kB };
 template <Op op, typename T>
 inline void apply1(const T* v, T* o) {
   if constexpr (op == Op::kBt) {
     apply_bt(v, o);
   } else if constexpr (op == Op::kAt) {
     apply_at(v, o);
-  } else {
+  } else if constexpr (op == Op::kA) {
     apply_a(v, o);
+  } else {
+    apply_b(v, o);
   }
 }
 
@@ -288,8 +302,71 @@ void output_adjoint_row(const float* plane, const Geometry& g, int64_t ty, float
   tile_row_to_planes<kTile, Op::kA>(phases, g.tw, g.tw, rowt, dM, fs, stream);
 }
 
+// The input transform's adjoint for tile row ty: B dV B^T of each tile, its 6x6 entries added
+// where the tiles overlap (rows and columns 4 t - 1 .. 4 t + 4). Rows 4 ty .. 4 ty + 4 are
+// written and rows 4 ty - 1 and 4 ty added to (they hold tile row ty - 1's share), so the tile
+// rows of a plane run in order (winograd_conv.cpp).
+void input_adjoint_row(const float* dV, int64_t fs, const Geometry& g, int64_t ty, float* plane,
+                       float* scratch) {
+  const int64_t tw = g.tw;
+  float* s = scratch;                   // (i1, k2) rows: B along the frequency rows
+  float* p = scratch + kFreq * tw + 1;  // (i2) rows of one i1, one slot either side
+  const int64_t pw = tw + 2;
+  for (int64_t k2 = 0; k2 < kIn; ++k2) {
+    const float* m[6];
+    float* out[6];
+    for (int k1 = 0; k1 < 6; ++k1) m[k1] = dV + (k1 * kIn + k2) * fs;
+    for (int i1 = 0; i1 < 6; ++i1) out[i1] = s + (i1 * kIn + k2) * tw;
+    apply_rows<Op::kB>(m, out, tw);
+  }
+  p[5 * pw - 1] = p[tw] = 0.f;  // tile -1's column 5 and tile tw's column 0: outside
+  for (int64_t i1 = 0; i1 < kIn; ++i1) {
+    const int64_t yy = kTile * ty + i1 - 1;
+    if (yy < 0) continue;
+    if (yy >= g.H) break;
+    const float* m[6];
+    float* out[6];
+    for (int k2 = 0; k2 < 6; ++k2) m[k2] = s + (i1 * kIn + k2) * tw;
+    for (int i2 = 0; i2 < 6; ++i2) out[i2] = p + i2 * pw;
+    apply_rows<Op::kB>(m, out, tw);
+    // Column 4 t + q: tile t's column q + 1, plus tile t - 1's column 5 (q = 0) and tile t + 1's
+    // column 0 (q = 3).
+    const float* __restrict q0 = p + pw;
+    const float* __restrict q0b = p + 5 * pw - 1;
+    const float* __restrict q1 = p + 2 * pw;
+    const float* __restrict q2 = p + 3 * pw;
+    const float* __restrict q3 = p + 4 * pw;
+    const float* __restrict q3b = p + 1;
+    float* __restrict dst = plane + yy * g.W;
+    const int64_t full = g.W / kTile;
+    const bool add = i1 < 2 && ty > 0;
+    if (add) {
+      for (int64_t t = 0; t < full; ++t) {
+        dst[kTile * t] += q0[t] + q0b[t];
+        dst[kTile * t + 1] += q1[t];
+        dst[kTile * t + 2] += q2[t];
+        dst[kTile * t + 3] += q3[t] + q3b[t];
+      }
+    } else {
+      for (int64_t t = 0; t < full; ++t) {
+        dst[kTile * t] = q0[t] + q0b[t];
+        dst[kTile * t + 1] = q1[t];
+        dst[kTile * t + 2] = q2[t];
+        dst[kTile * t + 3] = q3[t] + q3b[t];
+      }
+    }
+    for (int64_t xx = full * kTile; xx < g.W; ++xx) {
+      const int64_t t = xx / kTile, q = xx % kTile;
+      float v = p[(q + 1) * pw + t];
+      if (q == 0) v += q0b[t];
+      if (q == 3) v += q3b[t];
+      dst[xx] = add ? dst[xx] + v : v;
+    }
+  }
+}
+
 }  // namespace
 
-const Transforms kTable = {input_row, output_row, output_adjoint_row};
+const Transforms kTable = {input_row, output_row, output_adjoint_row, input_adjoint_row};
 
 }  // namespace defom::models::winograd::DEFOM_WINOGRAD_LEVEL
