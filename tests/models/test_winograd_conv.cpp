@@ -403,7 +403,7 @@ TEST(WinogradConv, FilterTransformsKeptWhileTheWeightIsUnchanged) {
   for (int i = 0; i < 3; ++i) y = conv3x3_winograd(y, w, {});
   EXPECT_EQ(winograd_filter_transforms() - t0, 2);
   const auto gw = torch::autograd::grad({y.square().sum()}, {w})[0];
-  EXPECT_EQ(winograd_filter_transforms() - t0, 4);  // the flipped filters likewise
+  EXPECT_EQ(winograd_filter_transforms() - t0, 4);  // the input gradient's U^T likewise
   {
     const auto [yd, gd] = three_uses_float64(x, w);
     EXPECT_LT(rel(y, yd), 5e-6);
