@@ -117,7 +117,7 @@ void adjoint_input(const torch::Tensor& dV, const Geometry& g, const Chunk& ch,
   });
 }
 
-// Chunk `ch` of y from M (36, Co, tiles).
+// Chunk `ch` of y from M (36, Co, tiles), plus the bias (Co).
 void transform_output(const torch::Tensor& M, const Geometry& g, const Chunk& ch, const float* bias,
                       const torch::Tensor& y) {
   const auto& tf = winograd::transforms(winograd::transforms_path());
@@ -126,8 +126,7 @@ void transform_output(const torch::Tensor& M, const Geometry& g, const Chunk& ch
   float* Y = y.data_ptr<float>();
   for_rows(Co, ch, winograd::output_row_scratch(g), [&](int64_t co, int64_t r, float* buf) {
     float* plane = Y + ((r / g.th) * Co + co) * g.H * g.W;
-    tf.output_row(m + co * cs + (r - ch.r0) * tw, fs, g, r % g.th, bias ? bias[co] : 0.f, plane,
-                  buf);
+    tf.output_row(m + co * cs + (r - ch.r0) * tw, fs, g, r % g.th, bias[co], plane, buf);
   });
 }
 
@@ -303,14 +302,14 @@ void frequency_products(const torch::Tensor& A, const torch::Tensor& B, bool tra
   }
 }
 
-// y = winograd(x; U) + b with U the transformed filters (36, Co, C).
+// y = winograd(x; U) + b with U the transformed filters (36, Co, C) and b (Co) contiguous.
 torch::Tensor winograd_forward(const torch::Tensor& x, const torch::Tensor& U,
                                const torch::Tensor& b) {
   const auto g = geometry_of(x);
   const int64_t C = x.size(1), Co = U.size(1);
-  TORCH_INTERNAL_ASSERT(U.is_contiguous());
+  TORCH_INTERNAL_ASSERT(U.is_contiguous() && b.is_contiguous() && b.numel() == Co);
   auto y = torch::empty({g.N, Co, g.H, g.W}, x.options());
-  const float* bias = b.defined() ? b.data_ptr<float>() : nullptr;
+  const float* bias = b.data_ptr<float>();
   for_chunks(g, [&](const Chunk& ch) {
     const auto V = workspace(0, C, ch.tiles(g), x.options());
     auto M = workspace(1, Co, ch.tiles(g), x.options());

@@ -302,6 +302,34 @@ void output_adjoint_row(const float* plane, const Geometry& g, int64_t ty, float
   tile_row_to_planes<kTile, Op::kA>(phases, g.tw, g.tw, rowt, dM, fs, stream);
 }
 
+// One image row from the six column rows p[i2 * pw + t] of a tile row's tiles: column 4 t + q is
+// tile t's column q + 1, plus tile t - 1's column 5 (q = 0) and tile t + 1's column 0 (q = 3);
+// written (kAdd false) or added to what the row holds.
+template <bool kAdd>
+inline void overlap_add_row(const float* p, int64_t pw, const Geometry& g, float* __restrict dst) {
+  const float* __restrict q0 = p + pw;
+  const float* __restrict q0b = p + 5 * pw - 1;
+  const float* __restrict q1 = p + 2 * pw;
+  const float* __restrict q2 = p + 3 * pw;
+  const float* __restrict q3 = p + 4 * pw;
+  const float* __restrict q3b = p + 1;
+  const auto put = [](float& d, float v) { d = kAdd ? d + v : v; };
+  const int64_t full = g.W / kTile;
+  for (int64_t t = 0; t < full; ++t) {
+    put(dst[kTile * t], q0[t] + q0b[t]);
+    put(dst[kTile * t + 1], q1[t]);
+    put(dst[kTile * t + 2], q2[t]);
+    put(dst[kTile * t + 3], q3[t] + q3b[t]);
+  }
+  for (int64_t xx = full * kTile; xx < g.W; ++xx) {
+    const int64_t t = xx / kTile, q = xx % kTile;
+    float v = p[(q + 1) * pw + t];
+    if (q == 0) v += q0b[t];
+    if (q == 3) v += q3b[t];
+    put(dst[xx], v);
+  }
+}
+
 // The input transform's adjoint for tile row ty: B dV B^T of each tile, its 6x6 entries added
 // where the tiles overlap (rows and columns 4 t - 1 .. 4 t + 4). Rows 4 ty .. 4 ty + 4 are
 // written and rows 4 ty - 1 and 4 ty added to (they hold tile row ty - 1's share), so the tile
@@ -329,38 +357,11 @@ void input_adjoint_row(const float* dV, int64_t fs, const Geometry& g, int64_t t
     for (int k2 = 0; k2 < 6; ++k2) m[k2] = s + (i1 * kIn + k2) * tw;
     for (int i2 = 0; i2 < 6; ++i2) out[i2] = p + i2 * pw;
     apply_rows<Op::kB>(m, out, tw);
-    // Column 4 t + q: tile t's column q + 1, plus tile t - 1's column 5 (q = 0) and tile t + 1's
-    // column 0 (q = 3).
-    const float* __restrict q0 = p + pw;
-    const float* __restrict q0b = p + 5 * pw - 1;
-    const float* __restrict q1 = p + 2 * pw;
-    const float* __restrict q2 = p + 3 * pw;
-    const float* __restrict q3 = p + 4 * pw;
-    const float* __restrict q3b = p + 1;
-    float* __restrict dst = plane + yy * g.W;
-    const int64_t full = g.W / kTile;
-    const bool add = i1 < 2 && ty > 0;
-    if (add) {
-      for (int64_t t = 0; t < full; ++t) {
-        dst[kTile * t] += q0[t] + q0b[t];
-        dst[kTile * t + 1] += q1[t];
-        dst[kTile * t + 2] += q2[t];
-        dst[kTile * t + 3] += q3[t] + q3b[t];
-      }
+    float* dst = plane + yy * g.W;
+    if (i1 < 2 && ty > 0) {  // rows 4 ty - 1 and 4 ty: tile row ty - 1 wrote its share
+      overlap_add_row<true>(p, pw, g, dst);
     } else {
-      for (int64_t t = 0; t < full; ++t) {
-        dst[kTile * t] = q0[t] + q0b[t];
-        dst[kTile * t + 1] = q1[t];
-        dst[kTile * t + 2] = q2[t];
-        dst[kTile * t + 3] = q3[t] + q3b[t];
-      }
-    }
-    for (int64_t xx = full * kTile; xx < g.W; ++xx) {
-      const int64_t t = xx / kTile, q = xx % kTile;
-      float v = p[(q + 1) * pw + t];
-      if (q == 0) v += q0b[t];
-      if (q == 3) v += q3b[t];
-      dst[xx] = add ? dst[xx] + v : v;
+      overlap_add_row<false>(p, pw, g, dst);
     }
   }
 }
