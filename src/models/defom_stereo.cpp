@@ -8,6 +8,7 @@
 #include <set>
 #include <stdexcept>
 
+#include "models/kernels/convex_upsample.h"
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
 #include "models/runtime.h"
@@ -110,13 +111,7 @@ DEFOMStereoImpl::DEFOMStereoImpl(const ModelConfig& c) : cfg(c) {
 
 torch::Tensor DEFOMStereoImpl::upsample_disp(const torch::Tensor& disp,
                                              const torch::Tensor& mask) const {
-  const int64_t N = disp.size(0), D = disp.size(1), H = disp.size(2), W = disp.size(3);
-  const int64_t f = int64_t{1} << cfg.n_downsample;
-  auto m = mask.view({N, 1, 9, f, f, H, W}).softmax(2);
-  auto up = torch::im2col(disp * static_cast<double>(f), {3, 3}, {1, 1}, {1, 1}, {1, 1});
-  up = up.view({N, D, 9, 1, 1, H, W});
-  up = (m * up).sum(2);
-  return up.permute({0, 1, 4, 2, 5, 3}).reshape({N, D, f * H, f * W});
+  return convex_upsample(disp, mask, int64_t{1} << cfg.n_downsample);
 }
 
 namespace {

@@ -1,7 +1,7 @@
 // The hand-written kernels against the ATen computations they replace: the correlation lookups
-// (grid_sample in the reference) with their gradients, the fused channels-last norm + ReLU and
-// the attention softmax. Each test forces the variant it checks (models/cpu_features.h), says
-// which one ran, and skips where this CPU cannot run it.
+// (grid_sample in the reference) with their gradients, the fused channels-last norm + ReLU, the
+// attention softmax and the convex upsampling. Each test forces the variant it checks
+// (models/cpu_features.h), says which one ran, and skips where this CPU cannot run it.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -12,6 +12,7 @@
 #include "models/dinov2.h"
 #include "models/extractor.h"
 #include "models/kernels/attention_softmax.h"
+#include "models/kernels/convex_upsample.h"
 #include "models/kernels/norm_act.h"
 #include "models/kernels/row_window_lookup.h"
 #include "models/sync_batchnorm.h"
@@ -416,6 +417,59 @@ TEST(AttentionSoftmax, FallsBackToATen) {
   EXPECT_EQ(defom::models::softmax_lastdim_path(t), KernelPath::kAten);
   auto xg = x.clone().requires_grad_();
   EXPECT_EQ(defom::models::softmax_lastdim_path(xg), KernelPath::kAten);
+}
+
+// The convex upsampling kernel against the reference's expression (its ATen fallback), forward
+// and both gradients: factors 4 and 8 (n_downsample 2 and 3), one and two disparity channels,
+// widths that are no multiple of a vector, and a channels-last mask.
+TEST(ConvexUpsample, KernelMatchesItsATenFallbackForwardAndBackward) {
+  KernelsScope kernels(KernelChoice::kAuto);
+  torch::manual_seed(17);
+  struct Case {
+    int64_t f, D, H, W;
+    bool channels_last;
+  };
+  for (const Case& c : {Case{4, 1, 6, 13, false}, Case{8, 1, 3, 5, false}, Case{4, 2, 5, 9, false},
+                        Case{4, 1, 4, 7, true}}) {
+    SCOPED_TRACE(testing::Message() << "f " << c.f << " D " << c.D << " " << c.H << "x" << c.W);
+    auto disp = torch::randn({2, c.D, c.H, c.W}) * 20;
+    auto mask = torch::randn({2, 9 * c.f * c.f, c.H, c.W}) * 3;
+    if (c.channels_last) mask = mask.contiguous(torch::MemoryFormat::ChannelsLast);
+    auto d1 = disp.clone().requires_grad_(), m1 = mask.clone().requires_grad_();
+    auto d2 = disp.clone().requires_grad_(), m2 = mask.clone().requires_grad_();
+    const auto path = defom::models::convex_upsample_path(d1, m1, c.f);
+    std::cout << "convex_upsample: " << kernel_path_name(path) << "\n";
+    ASSERT_EQ(path, KernelPath::kGeneric);
+    auto mine = defom::models::convex_upsample(d1, m1, c.f);
+    auto want = defom::models::convex_upsample_aten(d2, m2, c.f);
+    ASSERT_EQ(mine.sizes(), want.sizes());
+    // The same products summed in the same order (measured equal to the bit); the bound leaves
+    // ATen room to add the nine in another order (9 roundings of 6e-8 of the largest term).
+    const float scale = want.abs().max().item<float>();
+    EXPECT_LE((mine - want).abs().max().item<float>(), 6e-7f * scale);
+    auto g = torch::randn_like(mine);
+    (mine * g).sum().backward();
+    (want * g).sum().backward();
+    // The mask's gradient is m_j g (u_j - up) here and m_j (g u_j - sum_i m_i g u_i) in ATen's
+    // softmax backward: the same up to the cancellation of terms of size |g| |u|.
+    const float gm = (m1.grad() - m2.grad()).abs().max().item<float>();
+    const float gm_scale = g.abs().max().item<float>() * disp.abs().max().item<float>() * c.f;
+    EXPECT_LE(gm, 2e-7f * gm_scale) << gm << " of " << gm_scale;
+    const float gd = (d1.grad() - d2.grad()).abs().max().item<float>();
+    const float gd_scale = d2.grad().abs().max().item<float>();
+    EXPECT_LE(gd, 4e-7f * gd_scale) << gd << " of " << gd_scale;
+    std::cout << "  errors: out " << (mine - want).abs().max().item<float>() / scale << ", mask "
+              << gm / gm_scale << ", disp " << gd / gd_scale << " (relative)\n";
+  }
+  // Another dtype, or forced to ATen: the fallback.
+  auto dd = torch::randn({1, 1, 3, 4}, torch::kFloat64),
+       md = torch::randn({1, 144, 3, 4}, torch::kFloat64);
+  EXPECT_EQ(defom::models::convex_upsample_path(dd, md, 4), KernelPath::kAten);
+  KernelsScope aten(KernelChoice::kAten);
+  auto df = torch::randn({1, 1, 3, 4}), mf = torch::randn({1, 144, 3, 4});
+  EXPECT_EQ(defom::models::convex_upsample_path(df, mf, 4), KernelPath::kAten);
+  EXPECT_TRUE(torch::equal(defom::models::convex_upsample(df, mf, 4),
+                           defom::models::convex_upsample_aten(df, mf, 4)));
 }
 
 }  // namespace
