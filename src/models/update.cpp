@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <optional>
 
+#include "models/kernels/gru_gates.h"
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
 
@@ -81,8 +82,14 @@ torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<tor
   const auto [w, b] = zr_weight_and_bias();
   auto zr = conv3x3(hx, w, b);
   const bool inplace = !zr.requires_grad();
-  zr = inplace ? zr.add_(c[0]).sigmoid_() : torch::sigmoid(zr + c[0]);
   const int64_t hd = h.size(1);
+  if (!inplace && gru_gates_path(zr, c[0], hx, h, c[1]) == KernelPath::kGeneric) {
+    // Training in NCHW fp32: the gates as two autograd functions (kernels/gru_gates.cpp), the
+    // ATen expression below otherwise.
+    const auto [z, hxq] = gru_reset_gate(zr, c[0], hx, hd);
+    return gru_update(conv_forward(*convq, hxq), c[1], h, z);
+  }
+  zr = inplace ? zr.add_(c[0]).sigmoid_() : torch::sigmoid(zr + c[0]);
   // split, not narrow (the same views): narrow's backward scatters into a fresh NCHW zero
   // tensor, which turned the gate convolution's output gradient NCHW in channels-last training
   // (oneDNN then reordered it); split's backward concatenates in the gradients' own layout.

@@ -13,6 +13,7 @@
 #include "models/extractor.h"
 #include "models/kernels/attention_softmax.h"
 #include "models/kernels/convex_upsample.h"
+#include "models/kernels/gru_gates.h"
 #include "models/kernels/norm_act.h"
 #include "models/kernels/row_window_lookup.h"
 #include "models/sync_batchnorm.h"
@@ -498,4 +499,57 @@ TEST(ConvGRU, StackedGateWeightFollowsTheParameters) {
   const auto d = gru->forward(h, c, {x});
   EXPECT_GT((d - b).abs().max().item<float>(), 1e-3f);
   EXPECT_LE((d - fresh()).abs().max().item<float>(), 1e-6f);
+}
+
+// The training gates' autograd functions (models/kernels/gru_gates.h) against the ATen expression
+// of ConvGRUImpl::forward, through a whole ConvGRU: its output and the gradients of every input
+// (hidden state, inputs, both context terms) and parameter. Two inputs as the update block's
+// gru16 has, so that x's gradient joins from both consumers of [h, x].
+TEST(ConvGRU, TrainingGatesMatchTheATenExpression) {
+  torch::manual_seed(13);
+  defom::models::ConvGRU gru(8, 12);
+  const auto h = torch::randn({2, 8, 5, 7}), x1 = torch::randn({2, 4, 5, 7});
+  const auto x2 = torch::randn({2, 8, 5, 7});
+  const auto c0 = torch::randn({2, 16, 5, 7}), c1 = torch::randn({2, 8, 5, 7});
+  const auto g = torch::randn({2, 8, 5, 7});
+  struct Run {
+    torch::Tensor out;
+    std::vector<torch::Tensor> grads;
+  };
+  auto run = [&](KernelChoice choice) {
+    KernelsScope kernels(choice);
+    for (auto& p : gru->parameters()) p.mutable_grad() = torch::Tensor();
+    std::vector<torch::Tensor> in{h, x1, x2, c0, c1};
+    for (auto& t : in) t = t.clone().requires_grad_();
+    EXPECT_EQ(defom::models::gru_gates_path(torch::empty({2, 16, 5, 7}), in[3],
+                                            torch::empty({2, 20, 5, 7}), in[0], in[4]),
+              choice == KernelChoice::kAten ? KernelPath::kAten : KernelPath::kGeneric);
+    auto out = gru->forward(in[0], {in[3], in[4]}, {in[1], in[2]});
+    (out * g).sum().backward();
+    Run r{out.detach(), {}};
+    for (auto& t : in) r.grads.push_back(t.grad());
+    for (auto& p : gru->parameters()) r.grads.push_back(p.grad().clone());
+    return r;
+  };
+  const Run mine = run(KernelChoice::kAuto), want = run(KernelChoice::kAten);
+  // The kernel writes the reference's (1 - z) h + z q where the ATen path calls lerp (one FMA in
+  // ATen's vectorised kernel): up to three roundings apart (6e-8 each) of the output's largest
+  // value, measured 5e-8. Backward the difference reaches each gradient through two or three
+  // products, and the parameters' gradients are sums over the pixels that can cancel: measured
+  // 1.3e-8 to 1.9e-7 of each gradient's largest value (convz's equal), bounded at twice that.
+  const float out_err = (mine.out - want.out).abs().max().item<float>();
+  EXPECT_LE(out_err, 1.8e-7f * want.out.abs().max().item<float>());
+  ASSERT_EQ(mine.grads.size(), want.grads.size());
+  const char* names[] = {"h", "x1", "x2", "c0", "c1"};
+  float worst = 0.f;
+  for (size_t i = 0; i < want.grads.size(); ++i) {
+    SCOPED_TRACE(i < 5 ? names[i] : gru->named_parameters()[i - 5].key().c_str());
+    ASSERT_TRUE(mine.grads[i].defined() && want.grads[i].defined());
+    const float err = (mine.grads[i] - want.grads[i]).abs().max().item<float>();
+    const float scale = want.grads[i].abs().max().item<float>();
+    EXPECT_LE(err, 4e-7f * scale) << err << " of " << scale;
+    worst = std::max(worst, err / scale);
+  }
+  std::cout << "gru gates: output error " << out_err / want.out.abs().max().item<float>()
+            << ", largest gradient error " << worst << " (relative)\n";
 }
