@@ -1,5 +1,7 @@
 #include "models/ops.h"
 
+#include "models/kernels/avg_pool.h"
+
 namespace defom::models {
 
 namespace {
@@ -18,8 +20,7 @@ torch::Tensor resize_bilinear_ac(const torch::Tensor& x, int64_t h, int64_t w) {
 }
 
 torch::Tensor pool2x(const torch::Tensor& x) {
-  return with_fp32_accumulation(
-      x, [](const torch::Tensor& t) { return torch::avg_pool2d(t, 3, 2, 1); });
+  return with_fp32_accumulation(x, [](const torch::Tensor& t) { return avg_pool3x3s2(t); });
 }
 
 }  // namespace defom::models

@@ -10,7 +10,8 @@ namespace defom::models {
 // block's interpolation between GRU levels.
 torch::Tensor resize_bilinear_ac(const torch::Tensor& x, int64_t h, int64_t w);
 
-// avg_pool2d(x, 3, 2, 1): the reference's pool2x between the GRU levels.
+// avg_pool2d(x, 3, 2, 1): the reference's pool2x between the GRU levels (on NCHW float32 the
+// kernel of models/kernels/avg_pool.h, the same values as ATen's).
 torch::Tensor pool2x(const torch::Tensor& x);
 
 // Both keep x's dtype. A bf16 x (model.precision bf16) is computed in fp32 and rounded once:

@@ -1,7 +1,8 @@
 // The hand-written kernels against the ATen computations they replace: the correlation lookups
 // (grid_sample in the reference) with their gradients, the fused channels-last norm + ReLU, the
-// attention softmax and the convex upsampling. Each test forces the variant it checks
-// (models/cpu_features.h), says which one ran, and skips where this CPU cannot run it.
+// attention softmax, the convex upsampling, the pool and the GRU's gates. Each test forces the
+// variant it checks (models/cpu_features.h), says which one ran, and skips where this CPU cannot
+// run it.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -12,6 +13,7 @@
 #include "models/dinov2.h"
 #include "models/extractor.h"
 #include "models/kernels/attention_softmax.h"
+#include "models/kernels/avg_pool.h"
 #include "models/kernels/convex_upsample.h"
 #include "models/kernels/gru_gates.h"
 #include "models/kernels/norm_act.h"
@@ -418,6 +420,37 @@ TEST(AttentionSoftmax, FallsBackToATen) {
   EXPECT_EQ(defom::models::softmax_lastdim_path(t), KernelPath::kAten);
   auto xg = x.clone().requires_grad_();
   EXPECT_EQ(defom::models::softmax_lastdim_path(xg), KernelPath::kAten);
+}
+
+// The pool between the GRU levels against torch::avg_pool2d(x, 3, 2, 1), forward and backward:
+// equal to the bit (the same additions in the same order, and one division by 9; no products an
+// FMA could contract), on even and odd sizes down to one pixel. Channels-last, bf16 (which
+// models::pool2x computes in fp32) and another dtype take ATen's.
+TEST(AvgPool3x3s2, KernelEqualsATenForwardAndBackward) {
+  KernelsScope kernels(KernelChoice::kAuto);
+  torch::manual_seed(19);
+  for (const auto& [H, W] : std::vector<std::pair<int64_t, int64_t>>{
+           {64, 128}, {7, 9}, {1, 1}, {2, 1}, {1, 2}, {3, 2}, {4, 3}, {5, 4}, {6, 6}, {9, 11}}) {
+    SCOPED_TRACE(testing::Message() << H << "x" << W);
+    const auto x = torch::randn({2, 3, H, W});
+    auto x1 = x.clone().requires_grad_(), x2 = x.clone().requires_grad_();
+    ASSERT_EQ(defom::models::avg_pool3x3s2_path(x1), KernelPath::kGeneric);
+    auto mine = defom::models::avg_pool3x3s2(x1);
+    auto want = torch::avg_pool2d(x2, 3, 2, 1);
+    ASSERT_EQ(mine.sizes(), want.sizes());
+    EXPECT_TRUE(torch::equal(mine, want));
+    const auto g = torch::randn_like(want);
+    mine.backward(g);
+    want.backward(g);
+    EXPECT_TRUE(torch::equal(x1.grad(), x2.grad()));
+  }
+  std::cout << "avg_pool3x3s2: " << kernel_path_name(KernelPath::kGeneric) << "\n";
+  const auto cl = torch::randn({1, 4, 6, 6}).contiguous(torch::MemoryFormat::ChannelsLast);
+  EXPECT_EQ(defom::models::avg_pool3x3s2_path(cl), KernelPath::kAten);
+  EXPECT_EQ(defom::models::avg_pool3x3s2_path(torch::randn({1, 4, 6, 6}, torch::kFloat64)),
+            KernelPath::kAten);
+  KernelsScope aten(KernelChoice::kAten);
+  EXPECT_EQ(defom::models::avg_pool3x3s2_path(torch::randn({1, 4, 6, 6})), KernelPath::kAten);
 }
 
 // The convex upsampling kernel against the reference's expression (its ATen fallback), forward
