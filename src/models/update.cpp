@@ -4,6 +4,7 @@
 #include <optional>
 
 #include "models/kernels/gru_gates.h"
+#include "models/kernels/tanh.h"
 #include "models/kernels/winograd_conv.h"
 #include "models/ops.h"
 
@@ -106,7 +107,11 @@ torch::Tensor ConvGRUImpl::forward(const torch::Tensor& h, const std::vector<tor
     hx = cat_channels(parts, fmt);
   }
   auto q = conv_forward(*convq, hx);
-  q = inplace ? q.add_(c[1]).tanh_() : torch::tanh(q + c[1]);
+  if (inplace) {
+    tanh_inplace(q.add_(c[1]));
+  } else {
+    q = torch::tanh(q + c[1]);
+  }
   // (1 - z) * h + z * q as one pass, written in q's (working) layout: with z a channel slice
   // TensorIterator could otherwise pick NCHW and the next concatenation would reorder h.
   if (!inplace) return torch::lerp(h, q, z);

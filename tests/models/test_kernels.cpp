@@ -7,6 +7,7 @@
 #include <torch/torch.h>
 
 #include <cmath>
+#include <cstring>
 #include <iostream>
 
 #include "models/corr.h"
@@ -18,6 +19,7 @@
 #include "models/kernels/gru_gates.h"
 #include "models/kernels/norm_act.h"
 #include "models/kernels/row_window_lookup.h"
+#include "models/kernels/tanh.h"
 #include "models/sync_batchnorm.h"
 #include "models/update.h"
 
@@ -422,6 +424,76 @@ TEST(AttentionSoftmax, FallsBackToATen) {
   EXPECT_EQ(defom::models::softmax_lastdim_path(xg), KernelPath::kAten);
 }
 
+// Distance in units in the last place between two finite floats of one sign (or both zero).
+int64_t ulps_apart(float a, float b) {
+  int32_t ia, ib;
+  std::memcpy(&ia, &a, 4);
+  std::memcpy(&ib, &b, 4);
+  if (ia < 0) ia = INT32_MIN - ia;  // order the negative floats below the positive ones
+  if (ib < 0) ib = INT32_MIN - ib;
+  return std::abs(static_cast<int64_t>(ia) - ib);
+}
+
+// The AVX-512 tanh (models/kernels/tanh.h) against float64's, rounded to float: a dense sweep of
+// [-12, 12], tiny and huge magnitudes, both sides of the series/exponential switch at 1/2, and
+// the special values (signed zeros, infinities, NaN), in a channels-last tensor (dense, not
+// contiguous). ATen's tanh (SLEEF, 1 ulp) is what the other paths run.
+TEST(TanhKernel, Avx512WithinTwoUlpOfFloat64) {
+  if (!defom::models::can_run(KernelChoice::kAvx512)) {
+    GTEST_SKIP() << "the AVX-512 tanh needs avx512_core; this CPU is "
+                 << defom::models::cpu_summary();
+  }
+  KernelsScope kernels(KernelChoice::kAvx512);
+  std::vector<float> v;
+  for (int i = -600000; i <= 600000; ++i) v.push_back(static_cast<float>(i) * 2e-5f);
+  for (float m = 1e-38f; m < 1e30f; m *= 1.01f) {
+    v.push_back(m);
+    v.push_back(-m);
+  }
+  for (float c : {0.5f, -0.5f}) {
+    float lo = c, hi = c;
+    for (int k = 0; k < 64; ++k) {
+      lo = std::nextafter(lo, 0.f);
+      hi = std::nextafter(hi, 2 * c);
+      v.push_back(lo);
+      v.push_back(hi);
+    }
+  }
+  for (float sp : {0.f, -0.f, 1e-45f, -1e-45f, INFINITY, -INFINITY}) v.push_back(sp);
+  const int64_t n = static_cast<int64_t>(v.size());
+  // (1, 3, n / 3 rounded up, 1) channels-last, padded with NaN.
+  const int64_t rows = (n + 2) / 3;
+  auto flat = torch::full({rows * 3}, NAN);
+  std::memcpy(flat.data_ptr<float>(), v.data(), n * sizeof(float));
+  auto t = flat.view({1, rows, 1, 3}).permute({0, 3, 1, 2});  // dense, channels-last strides
+  ASSERT_FALSE(t.is_contiguous());
+  ASSERT_EQ(defom::models::tanh_inplace_path(t), KernelPath::kAvx512);
+  defom::models::tanh_inplace(t);
+  const float* out = flat.data_ptr<float>();
+  int64_t worst = 0;
+  float worst_at = 0.f;
+  for (int64_t i = 0; i < n; ++i) {
+    const float want = static_cast<float>(std::tanh(static_cast<double>(v[i])));
+    ASSERT_EQ(std::signbit(out[i]), std::signbit(want)) << v[i];
+    const int64_t u = ulps_apart(out[i], want);
+    if (u > worst) {
+      worst = u;
+      worst_at = v[i];
+    }
+  }
+  for (int64_t i = n; i < rows * 3; ++i) EXPECT_TRUE(std::isnan(out[i]));
+  std::cout << "tanh avx512: " << n << " values, largest error " << worst << " ulp (at " << worst_at
+            << ")\n";
+  EXPECT_LE(worst, 2) << "at " << worst_at;
+  // Autograd, another dtype, or the generic kernels: ATen's.
+  auto g = torch::randn({4}).requires_grad_();
+  EXPECT_EQ(defom::models::tanh_inplace_path(g), KernelPath::kAten);
+  EXPECT_EQ(defom::models::tanh_inplace_path(torch::randn({4}, torch::kBFloat16)),
+            KernelPath::kAten);
+  KernelsScope generic(KernelChoice::kGeneric);
+  EXPECT_EQ(defom::models::tanh_inplace_path(torch::randn({4})), KernelPath::kAten);
+}
+
 // The pool between the GRU levels against torch::avg_pool2d(x, 3, 2, 1), forward and backward:
 // equal to the bit (the same additions in the same order, and one division by 9; no products an
 // FMA could contract), on even and odd sizes down to one pixel. Channels-last, bf16 (which
@@ -564,7 +636,9 @@ TEST(ConvGRU, TrainingGatesMatchTheATenExpression) {
     for (auto& p : gru->parameters()) r.grads.push_back(p.grad().clone());
     return r;
   };
-  const Run mine = run(KernelChoice::kAuto), want = run(KernelChoice::kAten);
+  // Generic: the gates' kernels with ATen's tanh, as the ATen path (the AVX-512 tanh has its own
+  // test).
+  const Run mine = run(KernelChoice::kGeneric), want = run(KernelChoice::kAten);
   // The kernel writes the reference's (1 - z) h + z q where the ATen path calls lerp (one FMA in
   // ATen's vectorised kernel): up to three roundings apart (6e-8 each) of the output's largest
   // value, measured 5e-8. Backward the difference reaches each gradient through two or three

@@ -7,6 +7,8 @@
 #include <cmath>
 #include <vector>
 
+#include "models/kernels/tanh.h"
+
 namespace defom::models {
 
 namespace {
@@ -14,11 +16,11 @@ namespace {
 // In ATen the gates are ten passes over the hidden state's size forward (add, sigmoid, r h, the
 // second concatenation, add, tanh, lerp) and about twenty backward (lerp's three products,
 // tanh's, r h's two, the split's concatenation, sigmoid's, and the sums of h's and x's gradients
-// from the two concatenations), all memory-bound. Here the sigmoid and tanh stay ATen's
-// (vectorised, on fresh tensors in place) and each function is one more pass forward and one
-// backward, over (n, channel) planes. At gru08's training shapes (2 x 128 x 64 x 128) on the
-// AVX-512 host: forward 6.8 -> 6.2 ms, backward 10.2 -> 7.7 ms; most of what is left forward is
-// the sigmoid and tanh themselves.
+// from the two concatenations), all memory-bound. Here the sigmoid stays ATen's and the tanh is
+// tanh_inplace's (both vectorised, on fresh tensors in place), and each function is one more
+// pass forward and one backward, over (n, channel) planes. At gru08's training shapes
+// (2 x 128 x 64 x 128) on the AVX-512 host, before tanh_inplace: forward 6.8 -> 6.2 ms,
+// backward 10.2 -> 7.7 ms; most of what was left forward was the sigmoid and tanh themselves.
 
 template <typename Fn>
 void for_planes(int64_t planes, const Fn& fn) {
@@ -119,7 +121,7 @@ struct Update : torch::autograd::Function<Update> {
                                const torch::Tensor& z) {
     RECORD_FUNCTION("defom::gru_update", std::vector<c10::IValue>({q, h}));
     auto t = at::add(q, c1);
-    t.tanh_();
+    tanh_inplace(t);
     auto out = torch::empty_like(h);
     const int64_t HW = h.size(2) * h.size(3);
     const float* T = t.data_ptr<float>();
