@@ -39,14 +39,18 @@ struct ResetGate : torch::autograd::Function<ResetGate> {
                                               const torch::Tensor& zr, const torch::Tensor& c0,
                                               const torch::Tensor& hx, int64_t hd) {
     RECORD_FUNCTION("defom::gru_reset_gate", std::vector<c10::IValue>({zr, hx}));
-    auto s = at::add(zr, c0);
-    s.sigmoid_();
     const int64_t N = hx.size(0), C = hx.size(1), HW = hx.size(2) * hx.size(3);
-    auto z = torch::empty({N, hd, hx.size(2), hx.size(3)}, hx.options());
+    // z and r each their own tensor (z is an output and Update keeps it; kept together they
+    // would be the (N, 2 hd) sigmoid plus a copy of z per iteration).
+    auto gate = [&](int64_t first) {
+      auto g = torch::empty({N, hd, hx.size(2), hx.size(3)}, hx.options());
+      at::add_out(g, zr.narrow(1, first, hd), c0.narrow(1, first, hd));
+      return g.sigmoid_();
+    };
+    auto z = gate(0), r = gate(hd);
     auto hxq = torch::empty_like(hx);
-    const float* S = s.data_ptr<float>();
+    const float* R = r.data_ptr<float>();
     const float* X = hx.data_ptr<float>();
-    float* Z = z.data_ptr<float>();
     float* Q = hxq.data_ptr<float>();
     for_planes(N * C, [&](int64_t p) {
       const int64_t n = p / C, c = p % C;
@@ -56,12 +60,10 @@ struct ResetGate : torch::autograd::Function<ResetGate> {
         std::copy(x, x + HW, q);
         return;
       }
-      const float* zs = S + (n * 2 * hd + c) * HW;
-      const float* r = zs + hd * HW;
-      std::copy(zs, zs + HW, Z + (n * hd + c) * HW);
-      for (int64_t i = 0; i < HW; ++i) q[i] = r[i] * x[i];
+      const float* rp = R + (n * hd + c) * HW;
+      for (int64_t i = 0; i < HW; ++i) q[i] = rp[i] * x[i];
     });
-    ctx->save_for_backward({s, hx});
+    ctx->save_for_backward({z, r, hx});
     ctx->saved_data["hd"] = hd;
     return {z, hxq};
   }
@@ -72,15 +74,17 @@ struct ResetGate : torch::autograd::Function<ResetGate> {
                                                torch::autograd::tensor_list grads) {
     RECORD_FUNCTION("defom::gru_reset_gate_backward", std::vector<c10::IValue>({grads[1]}));
     const auto saved = ctx->get_saved_variables();
-    const auto& s = saved[0];
-    const auto& hx = saved[1];
+    const auto& z = saved[0];
+    const auto& r = saved[1];
+    const auto& hx = saved[2];
     const int64_t hd = ctx->saved_data["hd"].toInt();
     const auto gz = grads[0].defined() ? grads[0].contiguous() : torch::Tensor();
     const auto gq = grads[1].defined() ? grads[1].contiguous() : torch::zeros_like(hx);
     const int64_t N = hx.size(0), C = hx.size(1), HW = hx.size(2) * hx.size(3);
-    auto gs = torch::empty_like(s);
+    auto gs = torch::empty({N, 2 * hd, hx.size(2), hx.size(3)}, hx.options());
     auto ghx = torch::empty_like(hx);
-    const float* S = s.data_ptr<float>();
+    const float* Z = z.data_ptr<float>();
+    const float* R = r.data_ptr<float>();
     const float* X = hx.data_ptr<float>();
     const float* GZ = gz.defined() ? gz.data_ptr<float>() : nullptr;
     const float* GQ = gq.data_ptr<float>();
@@ -95,19 +99,19 @@ struct ResetGate : torch::autograd::Function<ResetGate> {
         return;
       }
       const float* x = X + p * HW;
-      const float* z = S + (n * 2 * hd + c) * HW;
-      const float* r = z + hd * HW;
+      const float* zp = Z + (n * hd + c) * HW;
+      const float* rp = R + (n * hd + c) * HW;
       float* gsz = GS + (n * 2 * hd + c) * HW;
       float* gsr = gsz + hd * HW;
       if (GZ) {
         const float* gzp = GZ + (n * hd + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) gsz[i] = gzp[i] * (1.f - z[i]) * z[i];
+        for (int64_t i = 0; i < HW; ++i) gsz[i] = gzp[i] * (1.f - zp[i]) * zp[i];
       } else {
         std::fill(gsz, gsz + HW, 0.f);
       }
       for (int64_t i = 0; i < HW; ++i) {
-        gsr[i] = g[i] * x[i] * (1.f - r[i]) * r[i];
-        gx[i] = g[i] * r[i];
+        gsr[i] = g[i] * x[i] * (1.f - rp[i]) * rp[i];
+        gx[i] = g[i] * rp[i];
       }
     });
     // zr and c0 have the same gradient (their sum is what the sigmoid reads).
