@@ -9,7 +9,7 @@
 namespace defom::models {
 
 // t = tanh(t), returning t. ATen's tanh runs SLEEF's 1-ulp AVX2 kernel on the AVX-512 host
-// (4.5 ms per 1 x 128 x 136 x 240 call, 32 a 544x960 forward); the AVX-512 path here
+// (4.4 ms per 1 x 128 x 136 x 240 call, 32 a 544x960 forward; 0.6 ms here); the AVX-512 path
 // (avx512_math.h) is within 2 ulp of float64 (tests/models/test_kernels.cpp).
 torch::Tensor& tanh_inplace(torch::Tensor& t);
 
