@@ -8,6 +8,8 @@
 #include <stdexcept>
 #include <thread>
 
+#include "util/huge_pages.h"
+
 namespace defom::models {
 
 bool winograd_applies(const ModelConfig& m, bool channels_last) {
@@ -44,7 +46,9 @@ std::string configure_runtime(int threads, Precision precision) {
     mallopt(M_MMAP_MAX, 0);
     mallopt(M_TRIM_THRESHOLD, 1 << 30);
     mallopt(M_TOP_PAD, 64 << 20);
-    malloc_note = "malloc without mmap/trim";
+    malloc_note = util::heap_uses_transparent_huge_pages()
+                      ? "malloc without mmap/trim, transparent huge pages"
+                      : "malloc without mmap/trim";
   }
   int n = threads;
   if (n <= 0) {

@@ -3,6 +3,7 @@
 #include <iostream>
 
 #include "models/runtime.h"
+#include "util/huge_pages.h"
 
 namespace defom::run {
 
@@ -23,11 +24,13 @@ std::optional<Config> App::resolve_config() const {
   return cfg;
 }
 
-void App::configure_runtime(const Config& cfg) const {
-  models::configure_runtime(threads_, cfg.model.precision);
+std::string App::configure_runtime(const Config& cfg) const {
+  return models::configure_runtime(threads_, cfg.model.precision);
 }
 
 int App::run(int argc, char** argv, const std::function<int()>& body) {
+  // Before anything else: the heap's pages are chosen when the process starts.
+  util::reexec_with_transparent_huge_pages(name_, argv);
   try {
     cli_.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -39,7 +39,8 @@ class App {
   std::optional<Config> resolve_config() const;
 
   // models::configure_runtime with --threads and the config's precision.
-  void configure_runtime(const Config& cfg) const;
+  // Returns its summary (threads, malloc settings, CPU).
+  std::string configure_runtime(const Config& cfg) const;
 
   // Parses argv (--help and usage errors as CLI11 prints them), then runs body: its return
   // value is the exit status; an exception is printed as "<tool>: error: <what>" and gives 1.

@@ -109,7 +109,7 @@ int bench_main(int argc, char** argv) {
       opts.channels_last = models::use_channels_last(MemoryFormat::automatic, cfg.model);
     opts.iters = cfg.eval.valid_iters;
     opts.scale_iters = cfg.eval.scale_iters;
-    a.configure_runtime(cfg);
+    std::cout << "runtime: " << a.configure_runtime(cfg) << "\n";
     if (!sizes.empty()) opts.sizes = parse_sizes(sizes);
     if (conv3x3 > 0) {
       run_conv3x3_benchmark(training_step_conv3x3_shapes(), conv3x3, std::cout);

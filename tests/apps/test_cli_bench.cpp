@@ -7,6 +7,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <fstream>
+#include <iterator>
 #include <regex>
 #include <string>
 #include <vector>
@@ -100,6 +103,17 @@ TEST(CliBench, ForwardReportsEverySizeAndStage) {
   }
   EXPECT_TRUE(Contains(r.out, "peak RSS: ")) << r.describe();
   EXPECT_FALSE(Contains(r.out, "practical peak")) << "--no-peak\n" << r.describe();
+  // The binary ran itself again with transparent huge pages for its heap where the kernel
+  // offers them and nothing in the environment decides otherwise (util/huge_pages.h).
+  std::ifstream thp("/sys/kernel/mm/transparent_hugepage/enabled");
+  const std::string thp_mode((std::istreambuf_iterator<char>(thp)), {});
+  const char* tunables = std::getenv("GLIBC_TUNABLES");
+  if (!std::getenv("DEFOM_SYSTEM_MALLOC") &&
+      !(tunables && std::string(tunables).find("glibc.malloc.hugetlb") != std::string::npos)) {
+    const bool offered = !thp_mode.empty() && thp_mode.find("[never]") == std::string::npos;
+    EXPECT_EQ(Contains(r.out, "transparent huge pages"), offered)
+        << "the kernel's setting: " << thp_mode << r.describe();
+  }
 
   // Batch 2 counts twice the FLOPs of batch 1.
   r = runs[1];
