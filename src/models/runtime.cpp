@@ -42,7 +42,7 @@ std::string configure_runtime(int threads, Precision precision) {
   const std::string cpu = cpu_summary();  // throws for a DEFOM_KERNELS this CPU cannot run
   if (const auto w = precision_warning(precision); !w.empty()) std::cerr << w << "\n";
   std::string malloc_note = "system malloc";
-  if (!std::getenv("DEFOM_SYSTEM_MALLOC")) {
+  if (!util::system_malloc_requested()) {
     mallopt(M_MMAP_MAX, 0);
     mallopt(M_TRIM_THRESHOLD, 1 << 30);
     mallopt(M_TOP_PAD, 64 << 20);

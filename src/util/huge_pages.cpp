@@ -35,7 +35,7 @@ std::string executable_name() {
 
 void reexec_with_transparent_huge_pages(const std::string& program, char** argv) {
   const std::string t = tunables();
-  if (t.find(kTunable) != std::string::npos || std::getenv("DEFOM_SYSTEM_MALLOC") ||
+  if (t.find(kTunable) != std::string::npos || system_malloc_requested() ||
       !kernel_offers_huge_pages() || executable_name() != program) {
     return;
   }
@@ -44,6 +44,8 @@ void reexec_with_transparent_huge_pages(const std::string& program, char** argv)
   execv("/proc/self/exe", argv);
   // Not run again: go on with 4 KB pages (the variable, now set, stops any retry).
 }
+
+bool system_malloc_requested() { return std::getenv("DEFOM_SYSTEM_MALLOC") != nullptr; }
 
 bool heap_uses_transparent_huge_pages() {
   return tunables().find(std::string(kTunable) + "=1") != std::string::npos;

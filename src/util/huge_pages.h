@@ -16,6 +16,10 @@ namespace defom::util {
 // when execv fails (then the process goes on as it is).
 void reexec_with_transparent_huge_pages(const std::string& program, char** argv);
 
+// Whether DEFOM_SYSTEM_MALLOC is set: the opt-out of every malloc setting (these huge pages and
+// models::configure_runtime's mallopt calls).
+bool system_malloc_requested();
+
 // Whether this process's heap asked for transparent huge pages (GLIBC_TUNABLES has
 // glibc.malloc.hugetlb=1).
 bool heap_uses_transparent_huge_pages();

@@ -12,8 +12,8 @@ namespace {
 
 // ATen's NCHW average pool runs one output at a time through the window's bounds (2 x 128 x 64 x
 // 128 -> 32 x 64: 2.3 ms forward and 2.1 ms backward in the training step on the AVX-512 host;
-// 4.7 ms a call at 544x960 inference). Here an output row is three input rows added in ATen's
-// order, a pixel at a time but with the bounds resolved per row.
+// 4.7 ms a call at 544x960 inference). Here an output row is its input rows added in ATen's
+// order, vectorised along the row, the window's bounds resolved per row and at the row's ends.
 
 // Rows [2 o - 1, 2 o + 1] of the input (those inside [0, H)) for output row o.
 struct Rows {

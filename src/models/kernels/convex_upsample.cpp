@@ -33,9 +33,9 @@ void neighbours(const float* plane, int64_t H, int64_t W, int64_t h, float f, fl
   }
 }
 
-// The per-(n, h) loop shared by both directions: fn(m, u, d, a, b) for every disparity channel d
-// and sub-pixel (a, b), with m the softmax weights of (n, h) (channel stride ff * H * W) and u
-// the neighbours of channel d.
+// The per-(n, h) loop shared by both directions: fn(n, h, d, a, u, buf) for every disparity
+// channel d and sub-pixel row a, with u the nine neighbour rows of channel d (9 x W) and buf
+// scratch for one output row's f sub-pixel columns (f x W). Each (n, h) runs on one thread.
 template <typename Fn>
 void for_rows(const torch::Tensor& disp, int64_t f, const Fn& fn) {
   const int64_t N = disp.size(0), D = disp.size(1), H = disp.size(2), W = disp.size(3);

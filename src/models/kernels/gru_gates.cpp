@@ -29,6 +29,22 @@ void for_planes(int64_t planes, const Fn& fn) {
   });
 }
 
+// The (n, channel) planes of an (N, C, H, W) tensor [h, x], h its first hd channels: x's planes
+// copied from `src` to `dst` (they pass through the reset gate both ways), fn(n, c, p) for h's
+// (p the plane's index).
+template <typename Fn>
+void for_h_planes(int64_t N, int64_t C, int64_t hd, int64_t HW, const float* src, float* dst,
+                  const Fn& fn) {
+  for_planes(N * C, [&](int64_t p) {
+    const int64_t n = p / C, c = p % C;
+    if (c >= hd) {
+      std::copy(src + p * HW, src + (p + 1) * HW, dst + p * HW);
+    } else {
+      fn(n, c, p);
+    }
+  });
+}
+
 // The reference's h = (1 - z) h + z q (ConvGRUImpl's ATen path calls torch::lerp, the same up
 // to rounding; ATen's branches on z, which the sigmoid keeps near 0.5, and did not vectorise
 // here).
@@ -52,14 +68,9 @@ struct ResetGate : torch::autograd::Function<ResetGate> {
     const float* R = r.data_ptr<float>();
     const float* X = hx.data_ptr<float>();
     float* Q = hxq.data_ptr<float>();
-    for_planes(N * C, [&](int64_t p) {
-      const int64_t n = p / C, c = p % C;
+    for_h_planes(N, C, hd, HW, X, Q, [&](int64_t n, int64_t c, int64_t p) {
       const float* x = X + p * HW;
       float* q = Q + p * HW;
-      if (c >= hd) {
-        std::copy(x, x + HW, q);
-        return;
-      }
       const float* rp = R + (n * hd + c) * HW;
       for (int64_t i = 0; i < HW; ++i) q[i] = rp[i] * x[i];
     });
@@ -90,14 +101,9 @@ struct ResetGate : torch::autograd::Function<ResetGate> {
     const float* GQ = gq.data_ptr<float>();
     float* GS = gs.data_ptr<float>();
     float* GX = ghx.data_ptr<float>();
-    for_planes(N * C, [&](int64_t p) {
-      const int64_t n = p / C, c = p % C;
+    for_h_planes(N, C, hd, HW, GQ, GX, [&](int64_t n, int64_t c, int64_t p) {
       const float* g = GQ + p * HW;
       float* gx = GX + p * HW;
-      if (c >= hd) {
-        std::copy(g, g + HW, gx);
-        return;
-      }
       const float* x = X + p * HW;
       const float* zp = Z + (n * hd + c) * HW;
       const float* rp = R + (n * hd + c) * HW;
