@@ -78,6 +78,13 @@ if(TARGET test_models)
       ENVIRONMENT "DEFOM_KERNELS=${choice}"
       PASS_REGULAR_EXPRESSION "DEFOM_KERNELS='${choice}'.*\\[  PASSED  \\] 1 test")
   endforeach()
+  # oneDNN held to AVX2 (how docs/performance.md measures an AVX2 host's ratios on an AVX-512
+  # one): the process decides as on AVX2.
+  add_test(NAME CpuFeatures.OneDnnHeldToAvx2
+           COMMAND $<TARGET_FILE:test_models> --gtest_filter=CpuFeatures.HostLevelMatchesProcCpuinfo)
+  set_tests_properties(CpuFeatures.OneDnnHeldToAvx2 PROPERTIES
+    ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX2"
+    PASS_REGULAR_EXPRESSION "host: avx2 .*\\[  PASSED  \\] 1 test")
 endif()
 
 # tests/apps/: every binary run as a process (defom_eval, defom_infer, defom_bench, defom_synth,

@@ -1,14 +1,20 @@
 #include "models/cpu_features.h"
 
+#include <algorithm>
 #include <atomic>
 #include <cstdlib>
 #include <stdexcept>
+
+#if DEFOM_HAVE_DNNL_SGEMM
+// oneDNN's C API (the libdnnl LibTorch runs its convolutions on): dnnl_cpu_isa_t, an int.
+extern "C" int dnnl_get_effective_cpu_isa(void);
+#endif
 
 namespace defom::models {
 
 namespace {
 
-Isa detect_isa() {
+Isa detect_cpu_isa() {
   __builtin_cpu_init();
   if (!(__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"))) return Isa::kBaseline;
   if (!(__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
@@ -18,10 +24,27 @@ Isa detect_isa() {
   return Isa::kAvx512CoreBf16;
 }
 
+// The level oneDNN dispatches to at most (its dnnl_cpu_isa_t: ONEDNN_MAX_CPU_ISA or
+// DNNL_MAX_CPU_ISA, read by oneDNN itself, capped by the CPU), as an Isa; kAvx512CoreBf16 where
+// nothing holds it lower, or without oneDNN.
+Isa onednn_isa() {
+#if DEFOM_HAVE_DNNL_SGEMM
+  const int isa = dnnl_get_effective_cpu_isa();
+  if (isa == 0) return Isa::kAvx512CoreBf16;                // dnnl_cpu_isa_all
+  if (isa < 0x7) return Isa::kBaseline;                     // sse41, avx
+  if (isa == 0x27 || isa == 0x67) return Isa::kAvx512Core;  // avx512_core, its vnni
+  // avx512_core_bf16 (0xe7) and what contains it (amx: 0x3e7): the top level; avx2 (0x7),
+  // avx2_vnni (0x407) and the Xeon Phi subsets (0xf, 0x1f: AVX-512 without BW/VL/DQ): AVX2.
+  return (isa & 0xe7) == 0xe7 ? Isa::kAvx512CoreBf16 : Isa::kAvx2;
+#else
+  return Isa::kAvx512CoreBf16;
+#endif
+}
+
 // Refuses a kernel choice this CPU cannot run; `what` names where the choice came from.
 void require_runnable(KernelChoice c, const std::string& what) {
   if (!can_run(c))
-    throw std::invalid_argument(what + ": this CPU is " + isa_name(host_isa()) +
+    throw std::invalid_argument(what + ": this process runs at " + isa_name(host_isa()) +
                                 " and cannot run it");
 }
 
@@ -61,8 +84,13 @@ const char* isa_name(Isa isa) {
   return "?";
 }
 
+Isa cpu_isa() {
+  static const Isa isa = detect_cpu_isa();
+  return isa;
+}
+
 Isa host_isa() {
-  static const Isa isa = detect_isa();
+  static const Isa isa = std::min(cpu_isa(), onednn_isa());
   return isa;
 }
 
@@ -127,9 +155,13 @@ PreferredLayoutScope::PreferredLayoutScope(Layout layout) : previous_(forced_lay
 PreferredLayoutScope::~PreferredLayoutScope() { forced_layout.store(previous_); }
 
 std::string cpu_summary() {
-  return std::string(isa_name(host_isa())) + " (kernels " + kernel_choice_name(kernel_choice()) +
-         ", layout " + (preferred_layout() == Layout::kChannelsLast ? "channels-last" : "NCHW") +
-         ")";
+  std::string held;
+  if (host_isa() != cpu_isa())
+    held = std::string(" (oneDNN held there by ONEDNN_MAX_CPU_ISA; the CPU is ") +
+           isa_name(cpu_isa()) + ")";
+  return std::string(isa_name(host_isa())) + held + " (kernels " +
+         kernel_choice_name(kernel_choice()) + ", layout " +
+         (preferred_layout() == Layout::kChannelsLast ? "channels-last" : "NCHW") + ")";
 }
 
 }  // namespace defom::models

@@ -20,6 +20,13 @@ enum class Isa {
 const char* isa_name(Isa isa);
 
 // The highest level this CPU has (detected once).
+Isa cpu_isa();
+
+// The level this process runs at: cpu_isa(), or lower where oneDNN is held lower
+// (ONEDNN_MAX_CPU_ISA=AVX2 or DNNL_MAX_CPU_ISA, which oneDNN reads; dnnl_get_effective_cpu_isa).
+// Every decision follows it, so that a process held to AVX2 on an AVX-512 CPU runs what an AVX2
+// host runs: oneDNN's AVX2 kernels, NCHW as the faster layout, our kernels' AVX2 variants, ATen
+// where ours need AVX-512 (docs/performance.md measures an AVX2 host's ratios this way).
 Isa host_isa();
 inline bool host_has(Isa level) { return host_isa() >= level; }
 

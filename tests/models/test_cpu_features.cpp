@@ -2,6 +2,8 @@
 // (/proc/cpuinfo), the forced kernel choice and layout, and DEFOM_KERNELS.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cctype>
 #include <cstdlib>
 #include <fstream>
 #include <set>
@@ -10,6 +12,8 @@
 #include <string>
 
 #include "models/cpu_features.h"
+#include "models/kernels/onednn_gemm.h"
+#include "models/kernels/winograd_transforms.h"
 
 using namespace defom::models;
 
@@ -29,6 +33,21 @@ std::set<std::string> proc_cpu_flags() {
   return {};
 }
 
+// The level ONEDNN_MAX_CPU_ISA (else DNNL_MAX_CPU_ISA) holds oneDNN to, read here from the
+// variable's documented values (oneDNN's CPU dispatcher control), independently of the library's
+// own answer; kAvx512CoreBf16 (no hold) when unset or not one of them.
+Isa onednn_hold_from_environment() {
+  const char* env = std::getenv("ONEDNN_MAX_CPU_ISA");
+  if (!env || !*env) env = std::getenv("DNNL_MAX_CPU_ISA");
+  std::string v = env ? env : "";
+  for (auto& ch : v) ch = static_cast<char>(std::toupper(static_cast<unsigned char>(ch)));
+  if (v == "SSE41" || v == "AVX") return Isa::kBaseline;
+  if (v == "AVX2" || v == "AVX2_VNNI" || v == "AVX512_MIC" || v == "AVX512_MIC_4OPS")
+    return Isa::kAvx2;
+  if (v == "AVX512_CORE" || v == "AVX512_CORE_VNNI") return Isa::kAvx512Core;
+  return Isa::kAvx512CoreBf16;
+}
+
 }  // namespace
 
 // An independent reading of the CPU (the kernel's, not the compiler's cpuid builtins) gives the
@@ -42,13 +61,24 @@ TEST(CpuFeatures, HostLevelMatchesProcCpuinfo) {
   if (want == Isa::kAvx2 && has("avx512f") && has("avx512bw") && has("avx512vl") && has("avx512dq"))
     want = Isa::kAvx512Core;
   if (want == Isa::kAvx512Core && has("avx512_bf16")) want = Isa::kAvx512CoreBf16;
+  EXPECT_EQ(isa_name(cpu_isa()), std::string(isa_name(want)));
+  // A process whose oneDNN is held lower runs at that level (CTest runs this test once more with
+  // ONEDNN_MAX_CPU_ISA=AVX2: tests/CMakeLists.txt).
+  if (have_onednn_sgemm()) want = std::min(want, onednn_hold_from_environment());
   std::cout << "host: " << cpu_summary() << "\n";
   EXPECT_EQ(isa_name(host_isa()), std::string(isa_name(want)));
+  EXPECT_EQ(cpu_summary().find("held there") != std::string::npos, host_isa() != cpu_isa());
   EXPECT_TRUE(host_has(Isa::kBaseline));
   EXPECT_EQ(host_has(Isa::kAvx512Core), want >= Isa::kAvx512Core);
   EXPECT_EQ(can_run(KernelChoice::kAvx512), want >= Isa::kAvx512Core);
-  // The preferred layout follows the level (unforced).
+  // The preferred layout and our kernels' variant follow the level (unforced).
   EXPECT_EQ(preferred_layout() == Layout::kChannelsLast, want >= Isa::kAvx512Core);
+  if (kernel_choice() == KernelChoice::kAuto) {
+    const KernelPath path = want >= Isa::kAvx512Core ? KernelPath::kAvx512
+                            : want >= Isa::kAvx2     ? KernelPath::kAvx2
+                                                     : KernelPath::kGeneric;
+    EXPECT_EQ(kernel_path_name(winograd::transforms_path()), std::string(kernel_path_name(path)));
+  }
 }
 
 TEST(CpuFeatures, ChoicesParseAndName) {
