@@ -79,12 +79,13 @@ if(TARGET test_models)
       PASS_REGULAR_EXPRESSION "DEFOM_KERNELS='${choice}'.*\\[  PASSED  \\] 1 test")
   endforeach()
   # oneDNN held to AVX2 (how docs/performance.md measures an AVX2 host's ratios on an AVX-512
-  # one): the process decides as on AVX2.
+  # one): the process decides as on AVX2, and refuses bf16 on an AVX-512 CPU (oneDNN would fail).
   add_test(NAME CpuFeatures.OneDnnHeldToAvx2
-           COMMAND $<TARGET_FILE:test_models> --gtest_filter=CpuFeatures.HostLevelMatchesProcCpuinfo)
+           COMMAND $<TARGET_FILE:test_models>
+                   --gtest_filter=CpuFeatures.HostLevelMatchesProcCpuinfo:Runtime.RefusesBf16WhereOneDnnIsHeldBelowIt)
   set_tests_properties(CpuFeatures.OneDnnHeldToAvx2 PROPERTIES
     ENVIRONMENT "ONEDNN_MAX_CPU_ISA=AVX2"
-    PASS_REGULAR_EXPRESSION "host: avx2 .*\\[  PASSED  \\] 1 test")
+    PASS_REGULAR_EXPRESSION "host: avx2 .*\\[  PASSED  \\] 2 tests")
 endif()
 
 # tests/apps/: every binary run as a process (defom_eval, defom_infer, defom_bench, defom_synth,

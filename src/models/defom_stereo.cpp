@@ -181,7 +181,10 @@ std::vector<torch::Tensor> DEFOMStereoImpl::forward(const torch::Tensor& left_in
   const int64_t f = int64_t{1} << cfg.n_downsample;
   const bool bf16 = cfg.precision == Precision::bf16;
   std::optional<AutocastScope> autocast;
-  if (bf16) autocast.emplace(true);
+  if (bf16) {
+    check_precision_runs(cfg.precision);  // a clear error where oneDNN would fail (runtime.h)
+    autocast.emplace(true);
+  }
   // model.winograd: the encoders' and update blocks' 3x3 convolutions by F(4x4, 3x3), in
   // an fp32 NCHW model (it takes NCHW input; a channels-last model would reorder every one); in
   // a bf16 model (auto) in training the wide ones where fp32 Winograd beats the bf16 direct

@@ -38,8 +38,18 @@ std::string precision_warning(Precision precision) {
          "machine";
 }
 
+void check_precision_runs(Precision precision) {
+  if (precision != Precision::bf16 || !bf16_held_out()) return;
+  throw std::invalid_argument(
+      std::string("model.precision bf16 with oneDNN held to ") + isa_name(host_isa()) +
+      " by ONEDNN_MAX_CPU_ISA on this " + isa_name(cpu_isa()) +
+      " CPU: LibTorch sends bf16 convolutions to oneDNN here, and oneDNN has no bf16 kernels "
+      "at that level; use model.precision fp32, or unset ONEDNN_MAX_CPU_ISA");
+}
+
 std::string configure_runtime(int threads, Precision precision) {
   const std::string cpu = cpu_summary();  // throws for a DEFOM_KERNELS this CPU cannot run
+  check_precision_runs(precision);
   if (const auto w = precision_warning(precision); !w.empty()) std::cerr << w << "\n";
   std::string malloc_note = "system malloc";
   if (!util::system_malloc_requested()) {

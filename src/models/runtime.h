@@ -26,6 +26,13 @@ std::string configure_runtime(int threads = 0, Precision precision = Precision::
 // order of magnitude slower than fp32.
 inline bool cpu_has_bf16_kernels() { return host_has(Isa::kAvx512Core); }
 
+// Whether oneDNN is held below avx512_core (ONEDNN_MAX_CPU_ISA) on a CPU that has it: LibTorch
+// 1.13 decides from the CPU alone to send bf16 convolutions to oneDNN, which then has no kernel
+// for them ("could not create a primitive descriptor iterator"). bf16 cannot run in such a process.
+inline bool bf16_held_out() {
+  return cpu_isa() >= Isa::kAvx512Core && host_isa() < Isa::kAvx512Core;
+}
+
 // Whether channels-last is the memory format the model's convolutions run fastest in here
 // (preferred_layout(), which a PreferredLayoutScope can force).
 inline bool channels_last_is_faster() { return preferred_layout() == Layout::kChannelsLast; }
@@ -51,5 +58,9 @@ bool use_channels_last(MemoryFormat setting, const ModelConfig& m);
 
 // The warning configure_runtime prints for `precision` on this CPU ("" when there is none).
 std::string precision_warning(Precision precision);
+
+// Throws std::invalid_argument for model.precision bf16 where bf16_held_out(), naming the
+// variable and what to do (configure_runtime calls it).
+void check_precision_runs(Precision precision);
 
 }  // namespace defom::models

@@ -8,11 +8,11 @@
 #include <iostream>
 
 #include "eval/dav2_affine.h"
-#include "run/eval.h"
-#include "run/eval_sweep.h"
 #include "io/config_cli.h"
 #include "models/runtime.h"
 #include "run/app.h"
+#include "run/eval.h"
+#include "run/eval_sweep.h"
 #include "run/mains.h"
 
 namespace defom::run {
@@ -170,6 +170,7 @@ int eval_main(int argc, char** argv) {
     const auto resolved = a.resolve_config();
     if (!resolved) return 0;
     const Config& cfg = *resolved;
+    models::check_precision_runs(cfg.model.precision);
     if (const auto w = models::precision_warning(cfg.model.precision); !w.empty())
       std::cerr << w << "\n";
     if (f.dav2_affine) {

@@ -621,42 +621,57 @@ TEST(ConvGRU, TrainingGatesMatchTheATenExpression) {
     torch::Tensor out;
     std::vector<torch::Tensor> grads;
   };
-  auto run = [&](KernelChoice choice) {
+  auto run = [&](KernelChoice choice, torch::Dtype dtype) {
     KernelsScope kernels(choice);
     for (auto& p : gru->parameters()) p.mutable_grad() = torch::Tensor();
     std::vector<torch::Tensor> in{h, x1, x2, c0, c1};
-    for (auto& t : in) t = t.clone().requires_grad_();
-    EXPECT_EQ(defom::models::gru_gates_path(torch::empty({2, 16, 5, 7}), in[3],
-                                            torch::empty({2, 20, 5, 7}), in[0], in[4]),
-              choice == KernelChoice::kAten ? KernelPath::kAten : KernelPath::kGeneric);
+    for (auto& t : in) t = t.to(dtype).clone().requires_grad_();
+    EXPECT_EQ(defom::models::gru_gates_path(torch::empty({2, 16, 5, 7}, dtype), in[3],
+                                            torch::empty({2, 20, 5, 7}, dtype), in[0], in[4]),
+              choice == KernelChoice::kAten || dtype != torch::kFloat32 ? KernelPath::kAten
+                                                                        : KernelPath::kGeneric);
     auto out = gru->forward(in[0], {in[3], in[4]}, {in[1], in[2]});
-    (out * g).sum().backward();
-    Run r{out.detach(), {}};
-    for (auto& t : in) r.grads.push_back(t.grad());
-    for (auto& p : gru->parameters()) r.grads.push_back(p.grad().clone());
+    (out * g.to(dtype)).sum().backward();
+    Run r{out.detach().to(torch::kFloat64), {}};
+    for (auto& t : in) r.grads.push_back(t.grad().to(torch::kFloat64));
+    for (auto& p : gru->parameters()) r.grads.push_back(p.grad().to(torch::kFloat64));
     return r;
   };
+  // The exact values: the ATen expression in float64 (the parameters go there and back exactly).
+  gru->to(torch::kFloat64);
+  const Run exact = run(KernelChoice::kAten, torch::kFloat64);
+  gru->to(torch::kFloat32);
   // Generic: the gates' kernels with ATen's tanh, as the ATen path (the AVX-512 tanh has its own
   // test).
-  const Run mine = run(KernelChoice::kGeneric), want = run(KernelChoice::kAten);
-  // The kernel writes the reference's (1 - z) h + z q where the ATen path calls lerp (one FMA in
-  // ATen's vectorised kernel): up to three roundings apart (6e-8 each) of the output's largest
-  // value, measured 5e-8. Backward the difference reaches each gradient through two or three
-  // products, and the parameters' gradients are sums over the pixels that can cancel: measured
-  // 1.3e-8 to 1.9e-7 of each gradient's largest value (convz's equal), bounded at twice that.
-  const float out_err = (mine.out - want.out).abs().max().item<float>();
-  EXPECT_LE(out_err, 1.8e-7f * want.out.abs().max().item<float>());
-  ASSERT_EQ(mine.grads.size(), want.grads.size());
+  const Run mine = run(KernelChoice::kGeneric, torch::kFloat32);
+  const Run aten = run(KernelChoice::kAten, torch::kFloat32);
+  // Each float32 result is held to the ATen path's own error from the exact value, not to the
+  // ATen path: the parameters' gradients are sums over the pixels that cancel (convr.bias: 70
+  // terms to 0.24), so both paths' rounding, the convolutions' included, is a larger share of
+  // them than of the terms, and oneDNN's kernels add in another order on each ISA (against the
+  // ATen path itself the largest gradient difference was 1.9e-7 of that gradient's largest value
+  // on the AVX-512 host, 4.4e-7 (convr.bias) with oneDNN held to AVX2). The kernel writes the
+  // reference's (1 - z) h + z q where the ATen path calls lerp: a rounding or two apart, so the
+  // bound is twice the ATen path's error, or two roundings (6e-8 each) of the largest value where
+  // that error is smaller. Measured (the ratio printed): 1.0x on the AVX-512 host, 1.07x held to
+  // AVX2; a 3e-6 relative error in the reset gate's h gradient fails on both (1e-6 passes).
+  ASSERT_EQ(mine.grads.size(), aten.grads.size());
+  ASSERT_EQ(exact.grads.size(), aten.grads.size());
+  auto check = [](const torch::Tensor& m, const torch::Tensor& a, const torch::Tensor& e) {
+    const double scale = e.abs().max().item<double>();
+    const double err_mine = (m - e).abs().max().item<double>();
+    const double err_aten = (a - e).abs().max().item<double>();
+    EXPECT_LE(err_mine, 2.0 * std::max(err_aten, 6e-8 * scale))
+        << "kernel " << err_mine << ", ATen " << err_aten << " of " << scale;
+    return err_mine / std::max(err_aten, 6e-8 * scale);
+  };
   const char* names[] = {"h", "x1", "x2", "c0", "c1"};
-  float worst = 0.f;
-  for (size_t i = 0; i < want.grads.size(); ++i) {
+  double worst = check(mine.out, aten.out, exact.out);
+  std::cout << "gru gates: output error " << worst << "x the bound's base";
+  for (size_t i = 0; i < aten.grads.size(); ++i) {
     SCOPED_TRACE(i < 5 ? names[i] : gru->named_parameters()[i - 5].key().c_str());
-    ASSERT_TRUE(mine.grads[i].defined() && want.grads[i].defined());
-    const float err = (mine.grads[i] - want.grads[i]).abs().max().item<float>();
-    const float scale = want.grads[i].abs().max().item<float>();
-    EXPECT_LE(err, 4e-7f * scale) << err << " of " << scale;
-    worst = std::max(worst, err / scale);
+    ASSERT_TRUE(mine.grads[i].defined() && aten.grads[i].defined() && exact.grads[i].defined());
+    worst = std::max(worst, check(mine.grads[i], aten.grads[i], exact.grads[i]));
   }
-  std::cout << "gru gates: output error " << out_err / want.out.abs().max().item<float>()
-            << ", largest gradient error " << worst << " (relative)\n";
+  std::cout << ", largest over the gradients " << worst << "x\n";
 }

@@ -2,7 +2,9 @@
 // kernels for it are the slow reference ones.
 #include <gtest/gtest.h>
 
+#include <iostream>
 #include <stdexcept>
+#include <string>
 
 #include "models/runtime.h"
 
@@ -15,6 +17,26 @@ TEST(Runtime, WarnsOfBf16OnlyWithoutItsKernels) {
   if (!w.empty()) {
     EXPECT_NE(w.find("model.precision bf16"), std::string::npos) << w;
     EXPECT_NE(w.find("fp32"), std::string::npos) << w;
+  }
+}
+
+// bf16 is refused, naming the variable, exactly where oneDNN is held below the level whose bf16
+// kernels LibTorch expects (CTest runs this test once more with ONEDNN_MAX_CPU_ISA=AVX2); fp32
+// always runs.
+TEST(Runtime, RefusesBf16WhereOneDnnIsHeldBelowIt) {
+  EXPECT_EQ(models::bf16_held_out(), models::cpu_isa() >= models::Isa::kAvx512Core &&
+                                         models::host_isa() < models::Isa::kAvx512Core);
+  EXPECT_NO_THROW(models::check_precision_runs(Precision::fp32));
+  if (!models::bf16_held_out()) {
+    EXPECT_NO_THROW(models::check_precision_runs(Precision::bf16));
+    return;
+  }
+  try {
+    models::check_precision_runs(Precision::bf16);
+    ADD_FAILURE() << "bf16 accepted with oneDNN held to " << models::isa_name(models::host_isa());
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("ONEDNN_MAX_CPU_ISA"), std::string::npos) << e.what();
+    std::cout << "refused: " << e.what() << "\n";
   }
 }
 
