@@ -10,11 +10,13 @@ namespace defom::models {
 
 // - Intra-op threads: `threads` if > 0, else OMP_NUM_THREADS if set, else every core (the
 //   OpenMP default here can be 1 under some affinity setups).
-// - glibc malloc keeps freed memory for reuse (no mmap per large tensor, no trimming): every
-//   activation would otherwise be freshly mapped, a page fault per page, which memory-bound
-//   ops pay for on machines where faults are expensive. Set DEFOM_SYSTEM_MALLOC=1 to skip.
+// - glibc malloc keeps freed memory for reuse (no mmap per large tensor, the heap trimmed only
+//   where more than 1 GiB is free at its top): every activation would otherwise be freshly
+//   mapped, a page fault per page, which memory-bound ops pay for on machines where faults are
+//   expensive. Set DEFOM_SYSTEM_MALLOC=1 to skip.
 // - model.precision bf16 on a CPU without cpu_has_bf16_kernels(): a warning on stderr (it runs,
-//   correctly, but far slower than fp32; see precision_warning).
+//   correctly, but far slower than fp32; see precision_warning); where bf16_held_out(), an
+//   error (check_precision_runs).
 // - DEFOM_KERNELS (models/cpu_features.h) is read and checked here, so that a value this CPU
 //   cannot run stops the binary at start.
 // Returns a one-line description for logs.
