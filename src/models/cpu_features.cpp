@@ -157,8 +157,9 @@ PreferredLayoutScope::~PreferredLayoutScope() { forced_layout.store(previous_); 
 std::string cpu_summary() {
   std::string held;
   if (host_isa() != cpu_isa())
-    held = std::string(" (oneDNN held there by ONEDNN_MAX_CPU_ISA; the CPU is ") +
-           isa_name(cpu_isa()) + ")";
+    held =
+        std::string(" (oneDNN held there by ONEDNN_MAX_CPU_ISA or DNNL_MAX_CPU_ISA; the CPU is ") +
+        isa_name(cpu_isa()) + ")";
   return std::string(isa_name(host_isa())) + held + " (kernels " +
          kernel_choice_name(kernel_choice()) + ", layout " +
          (preferred_layout() == Layout::kChannelsLast ? "channels-last" : "NCHW") + ")";

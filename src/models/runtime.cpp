@@ -42,9 +42,9 @@ void check_precision_runs(Precision precision) {
   if (precision != Precision::bf16 || !bf16_held_out()) return;
   throw std::invalid_argument(
       std::string("model.precision bf16 with oneDNN held to ") + isa_name(host_isa()) +
-      " by ONEDNN_MAX_CPU_ISA on this " + isa_name(cpu_isa()) +
+      " by ONEDNN_MAX_CPU_ISA (or DNNL_MAX_CPU_ISA) on this " + isa_name(cpu_isa()) +
       " CPU: LibTorch sends bf16 convolutions to oneDNN here, and oneDNN has no bf16 kernels "
-      "at that level; use model.precision fp32, or unset ONEDNN_MAX_CPU_ISA");
+      "at that level; use model.precision fp32, or unset that variable");
 }
 
 std::string configure_runtime(int threads, Precision precision) {

@@ -28,9 +28,10 @@ std::string configure_runtime(int threads = 0, Precision precision = Precision::
 // order of magnitude slower than fp32.
 inline bool cpu_has_bf16_kernels() { return host_has(Isa::kAvx512Core); }
 
-// Whether oneDNN is held below avx512_core (ONEDNN_MAX_CPU_ISA) on a CPU that has it: LibTorch
-// 1.13 decides from the CPU alone to send bf16 convolutions to oneDNN, which then has no kernel
-// for them ("could not create a primitive descriptor iterator"). bf16 cannot run in such a process.
+// Whether oneDNN is held below avx512_core (ONEDNN_MAX_CPU_ISA, DNNL_MAX_CPU_ISA) on a CPU that
+// has it: LibTorch 1.13 decides from the CPU alone to send bf16 convolutions to oneDNN, which
+// then has no kernel for them ("could not create a primitive descriptor iterator"). bf16 cannot
+// run in such a process.
 inline bool bf16_held_out() {
   return cpu_isa() >= Isa::kAvx512Core && host_isa() < Isa::kAvx512Core;
 }
