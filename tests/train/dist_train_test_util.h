@@ -199,11 +199,17 @@ inline size_t count_files(const std::string& dir) {
 }
 
 // The per-step loss, gradient norm (after the all-reduce) and EPE of two runs of `steps` steps
-// on the global batch agree. Steps 1 and 2 differ only by the order of float sums (measured:
-// <= 9e-7 relative on an AVX-512 host, 4.0e-6 on an AVX2 host, whose oneDNN kernels round
-// differently). From step 3 on AdamW has turned gradient elements that are ~0 into lr-sized
-// steps of either sign, so the losses drift: 1.1e-5 relative at step 3 on the AVX-512 host, and
-// two single-process runs differ by 1e-4 at step 4.
+// on the global batch agree. Step 1 runs the same weights on the same samples, split otherwise
+// between the ranks: only the order of float sums differs. Measured <= 3.6e-6 relative (the
+// gradient norm: AVX-512 host with OpenBLAS's own kernel choice, 5.4e-7 with
+// OPENBLAS_CORETYPE=Haswell; 4.0e-6 on an AVX2 host), so 1e-5. AdamW's first update is
+// lr * sign(g) elementwise, so the gradient elements that rounding leaves near 0 step by +-lr in
+// one run and the other way in the other, and from step 2 on the runs compute on weights that
+// differ (by 5.5e-4 to 7.1e-4 of the update at step 3): measured <= 1.7e-5 at step 2 and
+// <= 6.9e-5 at step 3, on the same host, its two OpenBLAS kernel sets (the drift grows with
+// step 1's rounding, which they change 6.5x), so 3e-4. What the checks are for is of another
+// order: a step on one rank's samples or a metric not averaged over the ranks moves these by
+// the samples' spread (metrics not averaged from step 2 on: 19-38 %).
 inline void expect_steps_agree(const std::string& jsonl_a, const std::string& jsonl_b,
                                size_t steps) {
   const auto a = read_jsonl(jsonl_a);
@@ -211,7 +217,13 @@ inline void expect_steps_agree(const std::string& jsonl_a, const std::string& js
   ASSERT_EQ(a.size(), steps) << jsonl_a;
   ASSERT_EQ(b.size(), steps) << jsonl_b;
   for (size_t k = 0; k < steps; ++k) {
-    const double tol = k < 2 ? 1e-5 : 1e-4;
+    const double tol = k == 0 ? 1e-5 : 3e-4;
+    std::cerr << "step " << k + 1 << " relative differences:";
+    for (const char* key : {"loss", "grad_norm", "epe"}) {
+      const double x = a[k].at(key), y = b[k].at(key);
+      std::cerr << " " << key << " " << std::abs(x - y) / std::abs(x);
+    }
+    std::cerr << std::endl;
     for (const char* key : {"loss", "grad_norm", "epe"}) {
       const double x = a[k].at(key), y = b[k].at(key);
       EXPECT_NEAR(x, y, tol * std::abs(x)) << key << " at step " << k + 1;

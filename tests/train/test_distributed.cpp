@@ -283,11 +283,14 @@ TEST_P(DistributedTrainVariants, TwoRanksMatchOneProcessWithTheGlobalBatch) {
                                                       dir.file("checkpoints/dist/dist.pth"),
                                                       dir.file("checkpoints/dist/initial.pth"));
   EXPECT_GT(w.update_norm, 1e-2);  // training moved the weights
-  // Measured 1.4e-3 (the per-step losses and norms agree to 1e-7 relative); other samples or a
-  // wrong averaging give differences of the order of the update itself.
+  // Measured 5.5e-4 to 1.4e-3 (AVX-512 and AVX2 hosts); other samples or a wrong averaging give
+  // differences of the order of the update itself.
   EXPECT_LT(w.relative, 1e-2);
-  // At most a few AdamW steps of lr 2e-4 (measured 5.1e-4 for the baseline and 7.8e-4 for
-  // ViT-S on an AVX2 host).
+  // An element moves by at most ~lr in each of Adam's first steps (|m / sqrt(v)| <= 1.001 for
+  // t <= 3 at betas (0.9, 0.999)), so two runs differ by at most twice the steps' rates,
+  // 2 (8e-6 + 2e-4 + 2e-4) = 8.2e-4 (one-cycle: the first step at lr / 25), reached by an
+  // element whose gradient is ~0 in both later steps (measured 8.0e-4 for ViT-S, 5.0e-4 to
+  // 5.8e-4 for the baseline); 5 lr is above it on every host and catches a larger update.
   EXPECT_LT(w.max_diff, 5 * 2e-4);
 }
 

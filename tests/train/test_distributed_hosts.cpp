@@ -158,8 +158,8 @@ TEST_P(TwoHostsTrain, OneRankOnEachHostMatchesOneProcessWithTheGlobalBatch) {
       << log0;
   EXPECT_EQ(count_files(dir.file("rank1")), 0u);
 
-  // The same agreement as on loopback (test_distributed.cpp): the per-step loss and gradient
-  // norm to float summation order, the weights to a small part of the update.
+  // The same agreement as on loopback (test_distributed.cpp, and expect_steps_agree for why each
+  // bound holds): the per-step metrics, the weights to a small part of the update.
   expect_steps_agree(dir.file("runs/single/train.jsonl"), dir.file("runs/dist/train.jsonl"), 3);
   const WeightsComparison w = compare_weights(dir.file("checkpoints/single/single.pth"),
                                               dir.file("checkpoints/dist/dist.pth"),
