@@ -200,7 +200,7 @@ inline size_t count_files(const std::string& dir) {
 
 // The per-step loss, gradient norm (after the all-reduce) and EPE of two runs of `steps` steps
 // on the global batch agree. Step 1 runs the same weights on the same samples, split otherwise
-// between the ranks: only the order of float sums differs. Measured <= 3.6e-6 relative (the
+// between the ranks: only the order of float sums differs. Measured <= 3.5e-6 relative (the
 // gradient norm: AVX-512 host with OpenBLAS's own kernel choice, 5.4e-7 with
 // OPENBLAS_CORETYPE=Haswell; 4.0e-6 on an AVX2 host), so 1e-5. AdamW's first update is
 // lr * sign(g) elementwise, so the gradient elements that rounding leaves near 0 step by +-lr in
