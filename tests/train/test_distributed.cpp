@@ -283,8 +283,8 @@ TEST_P(DistributedTrainVariants, TwoRanksMatchOneProcessWithTheGlobalBatch) {
                                                       dir.file("checkpoints/dist/dist.pth"),
                                                       dir.file("checkpoints/dist/initial.pth"));
   EXPECT_GT(w.update_norm, 1e-2);  // training moved the weights
-  // Measured 5.5e-4 to 1.4e-3 (AVX-512 and AVX2 hosts); other samples or a wrong averaging give
-  // differences of the order of the update itself.
+  // Measured 5.5e-4 to 7.1e-4 on an AVX-512 host (1.4e-3 on another); other samples or a wrong
+  // averaging give differences of the order of the update itself.
   EXPECT_LT(w.relative, 1e-2);
   // An element moves by at most ~lr in each of Adam's first steps (|m / sqrt(v)| <= 1.001 for
   // t <= 3 at betas (0.9, 0.999)), so two runs differ by at most twice the steps' rates,
