@@ -47,10 +47,14 @@ void check_precision_runs(Precision precision) {
       "at that level; use model.precision fp32, or unset that variable");
 }
 
-std::string configure_runtime(int threads, Precision precision) {
-  const std::string cpu = cpu_summary();  // throws for a DEFOM_KERNELS this CPU cannot run
+void check_precision(Precision precision) {
   check_precision_runs(precision);
   if (const auto w = precision_warning(precision); !w.empty()) std::cerr << w << "\n";
+}
+
+std::string configure_runtime(int threads, Precision precision) {
+  const std::string cpu = cpu_summary();  // throws for a DEFOM_KERNELS this CPU cannot run
+  check_precision(precision);
   std::string malloc_note = "system malloc";
   if (!util::system_malloc_requested()) {
     mallopt(M_MMAP_MAX, 0);

@@ -63,7 +63,11 @@ bool use_channels_last(MemoryFormat setting, const ModelConfig& m);
 std::string precision_warning(Precision precision);
 
 // Throws std::invalid_argument for model.precision bf16 where bf16_held_out(), naming the
-// variable and what to do (configure_runtime calls it).
+// variable and what to do.
 void check_precision_runs(Precision precision);
+
+// What a binary does once it knows the precision: check_precision_runs, then precision_warning
+// on stderr (configure_runtime calls it; defom_eval again once it has read its config).
+void check_precision(Precision precision);
 
 }  // namespace defom::models

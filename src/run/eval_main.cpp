@@ -170,9 +170,7 @@ int eval_main(int argc, char** argv) {
     const auto resolved = a.resolve_config();
     if (!resolved) return 0;
     const Config& cfg = *resolved;
-    models::check_precision_runs(cfg.model.precision);
-    if (const auto w = models::precision_warning(cfg.model.precision); !w.empty())
-      std::cerr << w << "\n";
+    models::check_precision(cfg.model.precision);
     if (f.dav2_affine) {
       run_dav2(cfg, f);
       return 0;

@@ -7,7 +7,7 @@
 #include "models/defom_stereo.h"
 #include "models/fill.h"
 #include "models/kernels/winograd_conv.h"
-#include "models/runtime.h"
+#include "precision_test_util.h"
 
 using namespace defom;
 using namespace defom::models;
@@ -200,8 +200,7 @@ INSTANTIATE_TEST_SUITE_P(Variants, TestModeGolden,
 // model.precision bf16 is an approximation: its cost against the reference's fp32 output is
 // measured here and bounded (docs/training.md states the bounds).
 TEST(TestModeGoldenBf16, Batch2TestMode32IterationsWithinBound) {
-  if (defom::models::bf16_held_out())
-    GTEST_SKIP() << "oneDNN is held below avx512_core (ONEDNN_MAX_CPU_ISA): bf16 cannot run here";
+  DEFOM_SKIP_WHERE_BF16_CANNOT_RUN();
   DEFOM_REQUIRE_GOLDEN();
   auto j = golden_json("model_vits_b2_96x160_test.json");
   auto g = golden_tensors("model_vits_b2_96x160_test.pt");

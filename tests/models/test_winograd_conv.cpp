@@ -8,7 +8,7 @@
 #include "models/extractor.h"
 #include "models/kernels/winograd_conv.h"
 #include "models/kernels/winograd_transforms.h"
-#include "models/runtime.h"
+#include "precision_test_util.h"
 
 namespace defom::models {
 namespace {
@@ -452,8 +452,7 @@ TEST(WinogradConv, FilterTransformsKeptForAChannelsLastWeight) {
 // disparity heads' narrow one to the fp32 kernels, with the fp32 master weights, and rounds only
 // their output to bf16; the rest run as autocast runs them.
 TEST(WinogradConv, Bf16ModelTakesFp32KernelsWhereFaster) {
-  if (defom::models::bf16_held_out())
-    GTEST_SKIP() << "oneDNN is held below avx512_core (ONEDNN_MAX_CPU_ISA): bf16 cannot run here";
+  DEFOM_SKIP_WHERE_BF16_CANNOT_RUN();
   struct Bf16Autocast {
     Bf16Autocast() {
       at::autocast::set_cpu_enabled(true);

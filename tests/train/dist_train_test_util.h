@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -218,16 +219,14 @@ inline void expect_steps_agree(const std::string& jsonl_a, const std::string& js
   ASSERT_EQ(b.size(), steps) << jsonl_b;
   for (size_t k = 0; k < steps; ++k) {
     const double tol = k == 0 ? 1e-5 : 3e-4;
-    std::cerr << "step " << k + 1 << " relative differences:";
+    std::ostringstream line;
+    line << "step " << k + 1 << " relative differences:";
     for (const char* key : {"loss", "grad_norm", "epe"}) {
       const double x = a[k].at(key), y = b[k].at(key);
-      std::cerr << " " << key << " " << std::abs(x - y) / std::abs(x);
-    }
-    std::cerr << std::endl;
-    for (const char* key : {"loss", "grad_norm", "epe"}) {
-      const double x = a[k].at(key), y = b[k].at(key);
+      line << " " << key << " " << std::abs(x - y) / std::abs(x);
       EXPECT_NEAR(x, y, tol * std::abs(x)) << key << " at step " << k + 1;
     }
+    std::cerr << line.str() << std::endl;
   }
 }
 

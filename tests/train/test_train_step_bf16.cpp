@@ -12,7 +12,7 @@
 
 #include "models/defom_stereo.h"
 #include "models/fill.h"
-#include "models/runtime.h"
+#include "precision_test_util.h"
 #include "train/step.h"
 
 using namespace defom;
@@ -46,8 +46,7 @@ StepResult one_step(Precision precision, const torch::Tensor& left, const torch:
 }  // namespace
 
 TEST(TrainStepBf16, GradientsStayNearTheFp32Steps) {
-  if (defom::models::bf16_held_out())
-    GTEST_SKIP() << "oneDNN is held below avx512_core (ONEDNN_MAX_CPU_ISA): bf16 cannot run here";
+  DEFOM_SKIP_WHERE_BF16_CANNOT_RUN();
   torch::manual_seed(7);
   const auto left = torch::rand({1, 3, 64, 128}) * 255;
   const auto right = torch::roll(left, -24, 3);  // a 24 px disparity but at the border
